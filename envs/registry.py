@@ -1,0 +1,34 @@
+"""``envs.make(name, **options)``: one place that knows every task by name."""
+from __future__ import annotations
+
+from typing import Callable
+
+from envs.base import Env
+
+_REGISTRY: dict[str, Callable[..., Env]] = {}
+
+
+def register(name: str):
+    def deco(factory: Callable[..., Env]):
+        if name in _REGISTRY:
+            raise ValueError(f"environment {name!r} is registered twice")
+        _REGISTRY[name] = factory
+        return factory
+    return deco
+
+
+def names() -> list[str]:
+    _load_all()
+    return sorted(_REGISTRY)
+
+
+def make(name: str, **options) -> Env:
+    _load_all()
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown env {name!r}: env must be one of {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name](**options)
+
+
+def _load_all():
+    # Importing the task modules registers them; heavy imports (brax, mujoco) stay lazy inside the factories.
+    from envs import classic, locomotion  # noqa: F401

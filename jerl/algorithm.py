@@ -1,0 +1,226 @@
+"""One generation of an ERL algorithm in the Parallel interaction mode, as one pure function.
+
+EvoRainbow, EvoRainbow-Exp and plain TD3 are all this step with different static structure (``Config``) and
+numbers (``HParams``): TD3 is the step with no population.  The step reads in the order of the release
+(see ``docs``/README for the one deliberate difference: the RL actor's exploration episode is played in the
+same batched rollout as the population's evaluation, so it uses the actor from before this generation's
+genetic soft update).
+
+Batch layout of the one rollout per generation, B = N + E + 2 * n_test (without population: E + n_test):
+    [ population (N) | RL explorers (E) | last generation's champion (n_test) | RL actor, greedy (n_test) ]
+Population and explorer transitions are stored and counted; test episodes are neither.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+import envs
+from jerl import population
+from jerl.architectures import make_architecture
+from jerl.config import Config, HParams, validate
+from jerl.ea.cem import SepCEM
+from jerl.learners.td3 import TD3, TD3State
+from jerl.mechanisms.influence import genetic_soft_update
+from jerl.mechanisms.injection import place_rl, worst_slot
+from jerl.mechanisms.surrogate import generation_control, hstep_bootstrap
+from jerl.replay import ReplayState, replay_add, replay_init
+from jerl.rollout import rollout
+
+
+@struct.dataclass
+class State:
+    key: jax.Array
+    hp: HParams
+    learner: TD3State
+    buffer: ReplayState
+    ea: Any                 # CEMState, or () without population
+    rl_slot: jax.Array      # int32: population slot holding the RL copy this generation, -1 if none
+    champion: jax.Array     # flat genome of last generation's elite (tested this generation)
+    has_champion: jax.Array  # bool
+    frames: jax.Array       # int32: stored (counted) frames so far
+    rl_frames: jax.Array    # int32: frames of the RL explorers so far
+    generation: jax.Array   # int32
+
+
+class ERL:
+    """Static structure of a run; ``init`` and ``step`` are pure and jit/vmap-safe."""
+
+    def __init__(self, config: Config):
+        self.config = config
+        self.env = envs.make(config.env, **config.env_kwargs)
+        spec = self.env.spec
+        validate(config, episode_length=spec.episode_length)
+        if spec.discrete:
+            raise ValueError(f"env {config.env!r} has discrete actions; the TD3-based algorithms need continuous ones")
+        self.arch = make_architecture(config.architecture, spec.observation_size, spec.action_size, config.hidden)
+        self.learner = TD3(self.arch, tuple(config.critic_hidden), config.batch_size,
+                           use_pevfa=config.use_pevfa)
+        template = self.arch.init_genome(jax.random.PRNGKey(0))
+        flat, self.unravel = population.flatten(template)
+        self.genome_size = flat.shape[0]
+        self.n_pop = config.pop_size
+        self.n_explore = config.num_envs
+        self.n_test = config.num_test_episodes
+        self.cem = SepCEM(self.genome_size, self.n_pop) if config.ea == "cem" else None
+        rows = self.env.spec.episode_length * (self.n_pop + self.n_explore)
+        if rows > config.buffer_size:
+            raise ValueError(f"config.buffer_size = {config.buffer_size} is too small: one generation can store "
+                             f"up to {rows} rows (episode_length x (pop_size + num_envs))")
+
+    @property
+    def batch_size(self) -> int:
+        tests = 2 * self.n_test if self.n_pop else self.n_test
+        return self.n_pop + self.n_explore + tests
+
+    def default_hparams(self) -> HParams:
+        return HParams()
+
+    # ---- init --------------------------------------------------------------------------------------------------
+    def init(self, key, hp: HParams) -> State:
+        k_learner, k_mean, k_run = jax.random.split(key, 3)
+        learner = self.learner.init(k_learner)
+        obs = jnp.zeros(self.env.spec.observation_shape)
+        example = {"obs": obs, "action": jnp.zeros((self.env.spec.action_size,)), "reward": jnp.zeros(()),
+                   "next_obs": obs, "terminated": jnp.zeros((), bool)}
+        buffer = replay_init(example, self.config.buffer_size)
+        if self.cem is not None:
+            mean, _ = population.flatten(self.arch.init_genome(k_mean))   # a randomly initialised genome
+            ea = self.cem.init(mean, hp.cem)
+        else:
+            ea = ()
+        zero = jnp.zeros((), jnp.int32)
+        return State(key=k_run, hp=hp, learner=learner, buffer=buffer, ea=ea, rl_slot=zero - 1,
+                     champion=jnp.zeros((self.genome_size,)), has_champion=jnp.zeros((), bool),
+                     frames=zero, rl_frames=zero, generation=zero)
+
+    # ---- one generation ------------------------------------------------------------------------------------------
+    def step(self, s: State):
+        cfg, hp = self.config, s.hp
+        N, E, n_test = self.n_pop, self.n_explore, self.n_test
+        T = self.env.spec.episode_length
+        key, k_ask, k_coin, k_roll, k_train = jax.random.split(s.key, 5)
+        rl_flat, _ = population.flatten(s.learner.actor)
+        warm = s.rl_frames < cfg.warmup_frames        # population plays only once RL warm-up is over
+
+        # 1. Ask the EA; the slot holding last generation's RL injection gets the RL weights.
+        if N:
+            samples = place_rl(self.cem.ask(k_ask, s.ea), rl_flat, s.rl_slot)
+            use_surrogate = generation_control(k_coin, hp.theta) if cfg.surrogate != "none" else jnp.bool_(False)
+            use_surrogate = jnp.logical_and(use_surrogate, jnp.logical_not(warm))
+            pop_limit = jnp.where(warm, 0, jnp.where(use_surrogate, cfg.horizon, T))
+        else:
+            samples = jnp.zeros((0, self.genome_size))
+            use_surrogate = jnp.bool_(False)
+            pop_limit = 0
+
+        # 2. One batched rollout: population evaluation, RL exploration and the uncounted test episodes.
+        groups = [(samples, pop_limit), (jnp.tile(rl_flat, (E, 1)), T)]
+        if N:
+            groups.append((jnp.tile(s.champion, (n_test, 1)), jnp.where(s.has_champion, T, 0)))
+        groups.append((jnp.tile(rl_flat, (n_test, 1)), T))
+        flat_genomes = jnp.concatenate([g for g, _ in groups])
+        limits = jnp.concatenate([jnp.full((g.shape[0],), lim, jnp.int32) for g, lim in groups])
+        is_explorer = (jnp.arange(self.batch_size) >= N) & (jnp.arange(self.batch_size) < N + E)
+        traj = rollout(self.env, self._policy(s, flat_genomes, is_explorer, warm), k_roll, limits, T,
+                       hp.td3.gamma)
+
+        # 3. Fitness: real returns, or the critic's H-step bootstrap.
+        fitness = jnp.zeros((N,))
+        if N:
+            pop_genomes = jax.vmap(self.unravel)(samples)
+            if cfg.surrogate == "critic_hstep":
+                s_h = traj.final_obs[:N]
+                a_h = jax.vmap(self.arch.act, (None, 0, 0))(s.learner.shared, pop_genomes, s_h)
+                q_h, _ = self.learner.critic.apply(s.learner.critic, s_h, a_h)
+                surrogate = hstep_bootstrap(traj.discounted[:N], q_h, traj.ended[:N], hp.td3.gamma, cfg.horizon)
+                fitness = jnp.where(use_surrogate, surrogate, traj.returns[:N])
+            else:
+                fitness = traj.returns[:N]
+            fitness = jnp.where(warm, 0.0, fitness)
+
+        # 4. Shared replay: every population and explorer frame is stored and counted.
+        rows, stored = traj.transitions(N + E)
+        buffer = replay_add(s.buffer, rows, stored)
+        new_frames = stored.sum().astype(jnp.int32)
+        rl_frames = s.rl_frames + (traj.valid & is_explorer[None, :]).sum().astype(jnp.int32)
+
+        # 5. EA update, 6. genetic soft update toward the elite (unless the elite is the RL copy itself).
+        learner = s.learner
+        ea, elite, rl_is_elite, soft = s.ea, jnp.int32(-1), jnp.bool_(False), jnp.bool_(False)
+        if N:
+            ea = self.cem.tell(samples, fitness, s.ea, hp.cem)
+            elite = jnp.argmax(fitness).astype(jnp.int32)
+            rl_is_elite = elite == s.rl_slot
+            if cfg.soft_update:
+                soft = (s.rl_slot >= 0) & jnp.logical_not(rl_is_elite) & (hp.tau_ea > 0)
+                actor, target = genetic_soft_update(learner.actor, learner.actor_target,
+                                                    jax.tree.map(lambda x: x[elite], pop_genomes), hp.tau_ea, soft)
+                learner = learner.replace(actor=actor, actor_target=target)
+
+        # 7. TD3: as many gradient iterations as frames stored this generation.
+        can_train = (buffer.size >= cfg.learning_starts) & (rl_frames >= cfg.warmup_frames)
+        n_updates = jnp.where(can_train, new_frames, 0)
+        heads = None
+        if N and self.learner.use_pevfa:
+            heads = jnp.concatenate([jax.vmap(self.arch.head)(pop_genomes),
+                                     self.arch.head(learner.actor)[None]])
+        learner, losses = self.learner.train(learner, buffer, k_train, n_updates, hp.td3, heads,
+                                             ea_active=s.generation > 0)
+
+        # 8. Inject the RL actor into the worst slot (it appears there next generation).
+        inject = (cfg.inject_every > 0) & (s.generation % max(cfg.inject_every, 1) == 0) if N else False
+        rl_slot = worst_slot(fitness, inject) if N else s.rl_slot
+
+        test_returns = traj.returns[N + E:]
+        nan = jnp.float32(jnp.nan)
+        metrics = {
+            "generation": s.generation, "frames": s.frames + new_frames, "rl_frames": rl_frames,
+            "fitness": fitness, "used_surrogate": use_surrogate, "elite": elite, "rl_is_elite": rl_is_elite,
+            "soft_update": soft, "n_updates": n_updates,
+            "explore_return": traj.returns[N:N + E].mean(),
+            "champion_test_return": (jnp.where(s.has_champion, test_returns[:n_test].mean(), nan)
+                                     if N and n_test else nan),
+            "rl_test_return": test_returns[-n_test:].mean() if n_test else nan,
+            **losses,
+        }
+        new = s.replace(key=key, learner=learner, buffer=buffer, ea=ea, rl_slot=rl_slot,
+                        champion=samples[elite] if N else s.champion,
+                        has_champion=jnp.logical_not(warm) if N else s.has_champion,
+                        frames=s.frames + new_frames, rl_frames=rl_frames, generation=s.generation + 1)
+        return new, metrics
+
+    def _policy(self, s: State, flat_genomes, is_explorer, warm):
+        genomes = jax.vmap(self.unravel)(flat_genomes)
+        act = jax.vmap(self.arch.act, (None, 0, 0))
+        lo, hi = self.env.spec.action_low, self.env.spec.action_high
+        noise_scale = jnp.where(is_explorer, s.hp.td3.expl_noise, 0.0)[:, None]
+        uniform = (is_explorer & warm)[:, None]
+
+        def policy(obs, key):
+            k_noise, k_uniform = jax.random.split(key)
+            a = act(s.learner.shared, genomes, obs)
+            a = jnp.clip(a + noise_scale * jax.random.normal(k_noise, a.shape), lo, hi)
+            return jnp.where(uniform, jax.random.uniform(k_uniform, a.shape, minval=lo, maxval=hi), a)
+        return policy
+
+    # ---- evaluation outside the training loop ----------------------------------------------------------------------
+    def evaluate(self, s: State, key, episodes: int = 10):
+        """Greedy returns of the RL actor and (with a population) of the last champion, ``episodes`` each."""
+        rl_flat, _ = population.flatten(s.learner.actor)
+        flats = [jnp.tile(rl_flat, (episodes, 1))]
+        if self.n_pop:
+            flats.append(jnp.tile(s.champion, (episodes, 1)))
+        flat = jnp.concatenate(flats)
+        zeros = jnp.zeros(flat.shape[0], bool)
+        T = self.env.spec.episode_length
+        traj = rollout(self.env, self._policy(s, flat, zeros, jnp.bool_(False)), key,
+                       jnp.full((flat.shape[0],), T, jnp.int32), T)
+        out = {"rl_return": traj.returns[:episodes].mean()}
+        if self.n_pop:
+            out["champion_return"] = jnp.where(s.has_champion, traj.returns[episodes:].mean(), jnp.nan)
+        return out

@@ -1,0 +1,85 @@
+"""Individual architectures: how a policy is split into what the population shares and what each member owns.
+
+Every policy is ``act(shared, genome, obs)``. The *genome* is what evolution searches and what the RL actor
+injects or receives by soft update; ``shared`` is trained by gradient only.
+
+* ``Shared`` (ERL-Re2, EvoRainbow): one state representation for everybody; a genome is a linear head.
+* ``Private`` (ERL, CEM-RL, EvoRainbow-Exp): no shared part; a genome is a whole actor network.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+
+from jerl.networks import Torso, apply_head, init_head
+
+
+@dataclasses.dataclass(frozen=True)
+class Shared:
+    obs_size: int
+    action_size: int
+    hidden: Sequence[int] = (400, 300)
+    name: str = "shared"
+    has_shared = True
+
+    @property
+    def _torso(self):
+        return Torso(tuple(self.hidden))
+
+    def init_shared(self, key) -> Any:
+        return self._torso.init(key, jnp.zeros((self.obs_size,)))
+
+    def init_genome(self, key, scale: float = 1.0) -> jax.Array:
+        return init_head(key, self.hidden[-1], self.action_size, scale)
+
+    def features(self, shared, obs):
+        return self._torso.apply(shared, obs)
+
+    def act(self, shared, genome, obs):
+        return jnp.tanh(apply_head(genome, self.features(shared, obs)))
+
+    def head(self, genome) -> jax.Array:
+        """The linear head a PeVFA reads."""
+        return genome
+
+
+@dataclasses.dataclass(frozen=True)
+class Private:
+    obs_size: int
+    action_size: int
+    hidden: Sequence[int] = (400, 300)
+    name: str = "private"
+    has_shared = False
+
+    @property
+    def _torso(self):
+        return Torso(tuple(self.hidden))
+
+    def init_shared(self, key) -> Any:
+        return {}
+
+    def init_genome(self, key, scale: float = 1.0) -> Any:
+        kt, kh = jax.random.split(key)
+        return {"torso": self._torso.init(kt, jnp.zeros((self.obs_size,))),
+                "head": init_head(kh, self.hidden[-1], self.action_size, scale)}
+
+    def features(self, shared, obs):
+        raise TypeError("the private architecture has no shared features")
+
+    def act(self, shared, genome, obs):
+        return jnp.tanh(apply_head(genome["head"], self._torso.apply(genome["torso"], obs)))
+
+    def head(self, genome) -> jax.Array:
+        return genome["head"]
+
+
+ARCHITECTURES = {"shared": Shared, "private": Private}
+
+
+def make_architecture(name: str, obs_size: int, action_size: int, hidden: Sequence[int]):
+    if name not in ARCHITECTURES:
+        raise ValueError(f"architecture must be one of {sorted(ARCHITECTURES)}, got {name!r}")
+    return ARCHITECTURES[name](obs_size, action_size, tuple(hidden))

@@ -1,0 +1,142 @@
+"""What a run is: static structure in a frozen ``Config``, numbers that may be swept in a traced ``HParams``.
+
+``Config`` fields decide shapes and which mechanisms exist (they are compiled in); ``HParams`` are leaves of the
+training state, so ``vmap`` over a batch of them runs a whole sweep in one compiled program.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from flax import struct
+
+from jerl.ea.cem import CEMParams
+from jerl.learners.td3 import TD3Params
+
+ARCHITECTURES = ("shared", "private")
+EAS = ("cem", "none")
+SURROGATES = ("none", "critic_hstep")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    # task
+    env: str = "pendulum"
+    env_options: tuple = ()          # ((name, value), ...) passed to envs.make; a tuple keeps Config hashable
+    # mechanisms (static)
+    algo: str = "evorainbow"         # the preset this config came from (for the record)
+    architecture: str = "shared"
+    ea: str = "cem"
+    pop_size: int = 5
+    surrogate: str = "critic_hstep"
+    horizon: int = 200               # H of the H-step surrogate
+    soft_update: bool = True         # genetic soft update of the RL actor toward the elite
+    inject_every: int = 1            # generations between RL->population injections (0 = never)
+    use_pevfa: bool = True           # ERL-Re2's PeVFA and representation loss (shared architecture)
+    # sizes
+    hidden: tuple = (400, 300)
+    critic_hidden: tuple = (400, 300)
+    batch_size: int = 128
+    buffer_size: int = 1_000_000
+    num_envs: int = 1                # RL explorer episodes per generation
+    num_test_episodes: int = 10      # uncounted test episodes for the champion and for the RL actor
+    warmup_frames: int = 10_000      # RL frames of uniform random actions; the population plays only after
+    learning_starts: int = 5_000     # replay size before TD3 trains
+    frames: int = 1_000_000          # stop at the first generation that reaches this many stored frames
+    gens_per_chunk: int = 10         # generations per compiled chunk (logging happens between chunks)
+
+    def replace(self, **kw) -> "Config":
+        return dataclasses.replace(self, **kw)
+
+    @property
+    def env_kwargs(self) -> dict:
+        return dict(self.env_options)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["env_options"] = dict(self.env_options)
+        return d
+
+
+@struct.dataclass
+class HParams:
+    """Traced numeric hyperparameters of one run (one seed, one point of a sweep)."""
+    td3: TD3Params = TD3Params()
+    cem: CEMParams = CEMParams()
+    theta: float = 1.0               # probability of the REAL (full-episode) evaluation in a generation
+    tau_ea: float = 0.0              # genetic soft update coefficient (0 = off)
+
+    def to_dict(self) -> dict:
+        return {"td3": _floats(self.td3), "cem": _floats(self.cem), "theta": float(self.theta),
+                "tau_ea": float(self.tau_ea)}
+
+
+def _floats(dc) -> dict:
+    return {f.name: float(getattr(dc, f.name)) for f in dataclasses.fields(dc)}
+
+
+def replace_hparams(hp: HParams, overrides: dict[str, Any]) -> HParams:
+    """Apply ``{"theta": 0.2, "td3.gamma": 0.999, "cem.damp_init": 1e-4}``-style overrides, naming bad keys."""
+    for key, value in overrides.items():
+        group, _, name = key.rpartition(".")
+        if group == "":
+            if name not in ("theta", "tau_ea"):
+                raise ValueError(f"unknown hyperparameter {key!r}: use theta, tau_ea, td3.<field> or cem.<field>")
+            hp = hp.replace(**{name: value})
+        elif group in ("td3", "cem"):
+            sub = getattr(hp, group)
+            names = [f.name for f in dataclasses.fields(sub)]
+            if name not in names:
+                raise ValueError(f"unknown hyperparameter {key!r}: {group} has {', '.join(names)}")
+            hp = hp.replace(**{group: sub.replace(**{name: value})})
+        else:
+            raise ValueError(f"unknown hyperparameter group in {key!r}: use td3.<field> or cem.<field>")
+    return hp
+
+
+def validate(config: Config, hp: HParams | None = None, episode_length: int | None = None) -> None:
+    """Check every field, naming the field, the value and what is allowed."""
+    def need(ok, field, value, allowed):
+        if not ok:
+            raise ValueError(f"config.{field} = {value!r} is not allowed: {field} must be {allowed}")
+
+    need(config.architecture in ARCHITECTURES, "architecture", config.architecture, f"one of {ARCHITECTURES}")
+    need(config.ea in EAS, "ea", config.ea, f"one of {EAS}")
+    need(config.surrogate in SURROGATES, "surrogate", config.surrogate, f"one of {SURROGATES}")
+    for name in ("batch_size", "buffer_size", "num_envs", "horizon", "frames", "gens_per_chunk"):
+        need(isinstance(getattr(config, name), int) and getattr(config, name) >= 1, name, getattr(config, name),
+             "an integer >= 1")
+    for name in ("pop_size", "num_test_episodes", "warmup_frames", "learning_starts", "inject_every"):
+        need(isinstance(getattr(config, name), int) and getattr(config, name) >= 0, name, getattr(config, name),
+             "an integer >= 0")
+    for name in ("hidden", "critic_hidden"):
+        v = getattr(config, name)
+        need(len(v) >= 1 and all(isinstance(w, int) and w >= 1 for w in v), name, v,
+             "a non-empty tuple of integers >= 1")
+    need(config.batch_size <= config.buffer_size, "batch_size", config.batch_size,
+         f"<= buffer_size ({config.buffer_size})")
+    if config.ea == "cem":
+        need(config.pop_size >= 2, "pop_size", config.pop_size, ">= 2 with ea='cem'")
+    else:
+        need(config.pop_size == 0, "pop_size", config.pop_size, "0 when ea='none' (no population)")
+    if config.use_pevfa:
+        need(config.architecture == "shared", "use_pevfa", config.use_pevfa,
+             "False unless architecture='shared' (a PeVFA reads linear heads)")
+    if config.surrogate != "none":
+        need(config.pop_size >= 1, "surrogate", config.surrogate, "'none' when there is no population")
+    if episode_length is not None:
+        need(config.horizon <= episode_length, "horizon", config.horizon,
+             f"<= the episode length ({episode_length})")
+    if hp is not None:
+        checks = {"theta": hp.theta, "tau_ea": hp.tau_ea, "td3.tau": hp.td3.tau, "td3.gamma": hp.td3.gamma}
+        for name, v in checks.items():
+            v = float(v)
+            need(0.0 <= v <= 1.0, name, v, "a number in [0, 1]")
+        for name in ("lr_actor", "lr_critic", "lr_shared", "lr_pevfa", "policy_noise", "noise_clip",
+                     "expl_noise", "max_grad_norm"):
+            v = float(getattr(hp.td3, name))
+            need(math.isfinite(v) and v >= 0, f"td3.{name}", v, "a finite number >= 0")
+        for name in ("sigma_init", "damp_init", "damp_limit"):
+            v = float(getattr(hp.cem, name))
+            need(math.isfinite(v) and v >= 0, f"cem.{name}", v, "a finite number >= 0")

@@ -1,0 +1,3 @@
+from jerl.ea.cem import CEMParams, CEMState, SepCEM
+
+__all__ = ["CEMParams", "CEMState", "SepCEM"]

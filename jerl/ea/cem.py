@@ -1,0 +1,88 @@
+"""Separable cross-entropy method ("sepCEM") as used by CEM-RL and EvoRainbow.
+
+Structure (sizes, recombination weights) lives on the `SepCEM` object so it is
+static under jit; every numeric hyperparameter lives in `CEMParams`, a traced
+pytree, so sweeping them with vmap compiles once.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+
+@struct.dataclass
+class CEMParams:
+    sigma_init: float = 1e-3  # initial VARIANCE per coordinate, not a std
+    damp_init: float = 1e-3  # the paper's "noise magnitude"
+    damp_limit: float = 1e-5
+    damp_decay: float = 0.95  # damp <- decay * damp + (1 - decay) * damp_limit
+
+
+@struct.dataclass
+class CEMState:
+    mean: jax.Array  # [num_params]
+    var: jax.Array  # [num_params]
+    damp: jax.Array  # scalar
+    generation: jax.Array  # int32 scalar
+
+
+class SepCEM:
+    def __init__(self, num_params: int, pop_size: int, parents: int | None = None):
+        if num_params < 1:
+            raise ValueError(f"num_params must be >= 1, got {num_params}")
+        if pop_size < 2:
+            raise ValueError(f"pop_size must be >= 2, got {pop_size}")
+        parents = pop_size // 2 if parents is None else parents
+        if not 1 <= parents <= pop_size:
+            raise ValueError(f"parents must be in [1, pop_size={pop_size}], got {parents}")
+        self.num_params = int(num_params)
+        self.pop_size = int(pop_size)
+        self.parents = int(parents)
+        # Log-rank weights of CEM-RL (and CMA-ES): better ranks count more.
+        w = np.log((self.parents + 1) / np.arange(1, self.parents + 1))
+        self.weights = w / w.sum()
+
+    def default_params(self) -> CEMParams:
+        return CEMParams()
+
+    def init(self, mean: jax.Array, params: CEMParams) -> CEMState:
+        mean = jnp.asarray(mean)
+        if mean.shape != (self.num_params,):
+            raise ValueError(f"mean must have shape ({self.num_params},), got {mean.shape}")
+        dtype = mean.dtype
+        return CEMState(
+            mean=mean,
+            var=jnp.full_like(mean, params.sigma_init),
+            damp=jnp.asarray(params.damp_init, dtype),
+            generation=jnp.zeros((), jnp.int32),
+        )
+
+    def ask(self, key: jax.Array, state: CEMState) -> jax.Array:
+        eps = jax.random.normal(key, (self.pop_size, self.num_params), state.mean.dtype)
+        return state.mean + eps * jnp.sqrt(state.var)
+
+    def tell(self, samples: jax.Array, fitness: jax.Array, state: CEMState,
+             params: CEMParams) -> CEMState:
+        if samples.shape != (self.pop_size, self.num_params):
+            raise ValueError(f"samples must have shape ({self.pop_size}, {self.num_params}), "
+                             f"got {samples.shape}")
+        if fitness.shape != (self.pop_size,):
+            raise ValueError(f"fitness must have shape ({self.pop_size},), got {fitness.shape}")
+        # Negate rather than sort descending so that a stable sort keeps tied
+        # individuals in index order.
+        order = jnp.argsort(-fitness, stable=True)
+        elite = samples[order[: self.parents]]
+        w = jnp.asarray(self.weights, samples.dtype)
+        # CEM-RL decays damp before using it, and spreads the new variance
+        # around the OLD mean.
+        damp = params.damp_decay * state.damp + (1 - params.damp_decay) * params.damp_limit
+        z = elite - state.mean
+        return CEMState(
+            mean=w @ elite,
+            var=(w @ (z * z)) / self.parents + damp,
+            damp=jnp.asarray(damp, state.damp.dtype),
+            generation=state.generation + 1,
+        )

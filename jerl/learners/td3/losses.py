@@ -1,0 +1,45 @@
+"""TD3's losses, written for any architecture (``act(shared, genome, obs)``) and, for the shared
+architecture, the PeVFA regression and the representation loss of ERL-Re2 / EvoRainbow."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def td_target(reward, terminated, gamma, next_q):
+    # Time-limit truncation is not terminal: only `terminated` stops the bootstrap.
+    return jax.lax.stop_gradient(reward + gamma * (1.0 - terminated.astype(jnp.float32)) * next_q)
+
+
+def critic_loss(critic_params, state, batch, key, hp, arch, critic):
+    """Twin-Q regression onto the clipped double-Q target with target policy smoothing."""
+    noise = jnp.clip(hp.policy_noise * jax.random.normal(key, batch["action"].shape),
+                     -hp.noise_clip, hp.noise_clip)
+    next_action = jnp.clip(arch.act(state.shared_target, state.actor_target, batch["next_obs"]) + noise, -1.0, 1.0)
+    q1_t, q2_t = critic.apply(state.critic_target, batch["next_obs"], next_action)
+    y = td_target(batch["reward"], batch["terminated"], hp.gamma, jnp.minimum(q1_t, q2_t))
+    q1, q2 = critic.apply(critic_params, batch["obs"], batch["action"])
+    return jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2)
+
+
+def actor_loss(actor_params, shared, critic_params, batch, arch, critic):
+    q1, _ = critic.apply(critic_params, batch["obs"], arch.act(shared, actor_params, batch["obs"]))
+    return -jnp.mean(q1)
+
+
+def pevfa_loss(pevfa_params, state, head, batch, hp, arch, pevfa):
+    """TD regression of Q(s, a, W) for one head W, bootstrapping with that head's own action (as the release:
+    online representation, target PeVFA, no smoothing noise)."""
+    next_action = arch.act(state.shared, head, batch["next_obs"])
+    q1_t, q2_t = pevfa.apply(state.pevfa_target, batch["next_obs"], next_action, head)
+    y = td_target(batch["reward"], batch["terminated"], hp.gamma, jnp.minimum(q1_t, q2_t))
+    q1, q2 = pevfa.apply(pevfa_params, batch["obs"], batch["action"], head)
+    return jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2)
+
+
+def representation_loss(shared, state, head, ea_weight, batch, hp, arch, critic, pevfa):
+    """The shared representation serves the RL head (through the critic) and the population (through the PeVFA):
+    actor_alpha * -Q1(s, pi_RL(s)) + ea_actor_alpha * -PeVFA.Q1(s, pi_k(s); W_k)."""
+    rl = actor_loss(state.actor, shared, state.critic, batch, arch, critic)
+    q1, _ = pevfa.apply(state.pevfa, batch["obs"], arch.act(shared, head, batch["obs"]), head)
+    return hp.actor_alpha * rl + ea_weight * hp.ea_actor_alpha * (-jnp.mean(q1))

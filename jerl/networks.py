@@ -1,0 +1,103 @@
+"""The networks of the paper's MuJoCo setting (ERL-Re2 / EvoRainbow release), as Flax modules.
+
+Sizes are arguments; the defaults are the release's. Layers use PyTorch's default initialisation
+(uniform +-1/sqrt(fan_in) for weights and biases) so that the release's "output layer scaled by 0.1"
+means the same thing here.
+"""
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import flax.linen as nn
+
+
+def torch_uniform(scale: float = 1.0):
+    """PyTorch nn.Linear's default init, times ``scale``; the same law serves weights and (fan-in) biases."""
+    def init(key, shape, dtype=jnp.float32, fan_in=None):
+        fan_in = shape[0] if fan_in is None else fan_in
+        bound = scale / jnp.sqrt(fan_in)
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+    return init
+
+
+class Linear(nn.Module):
+    features: int
+    scale: float = 1.0
+
+    @nn.compact
+    def __call__(self, x):
+        fan_in = x.shape[-1]
+        w = self.param("kernel", torch_uniform(self.scale), (fan_in, self.features))
+        b = self.param("bias", lambda k, s: torch_uniform(self.scale)(k, s, fan_in=fan_in), (self.features,))
+        return x @ w + b
+
+
+class Torso(nn.Module):
+    """Linear -> LayerNorm -> activation, per hidden layer."""
+    hidden: Sequence[int]
+    activation: Callable = jnp.tanh
+    layer_norm: bool = True
+
+    @nn.compact
+    def __call__(self, x):
+        for width in self.hidden:
+            x = Linear(width)(x)
+            if self.layer_norm:
+                x = nn.LayerNorm(epsilon=1e-6)(x)
+            x = self.activation(x)
+        return x
+
+
+# ---- linear policy heads -------------------------------------------------------------------------------------
+# A head is one matrix W of shape [features + 1, actions]: the last row is the bias. Keeping a head as a single
+# array makes it the "genome" that CEM, GA operators and the PeVFA read, with no pytree bookkeeping.
+
+def init_head(key, features: int, actions: int, scale: float = 1.0) -> jax.Array:
+    kw, kb = jax.random.split(key)
+    bound = scale / jnp.sqrt(features)
+    w = jax.random.uniform(kw, (features, actions), jnp.float32, -bound, bound)
+    b = jax.random.uniform(kb, (1, actions), jnp.float32, -bound, bound)
+    return jnp.concatenate([w, b], axis=0)
+
+
+def apply_head(head: jax.Array, features: jax.Array) -> jax.Array:
+    """Pre-activation action values (logits for discrete tasks)."""
+    return features @ head[:-1] + head[-1]
+
+
+class TwinQ(nn.Module):
+    """TD3's two critics on [s, a]: 400-300 with LayerNorm and leaky_relu, output layers scaled by 0.1."""
+    hidden: Sequence[int] = (400, 300)
+
+    @nn.compact
+    def __call__(self, obs, action):
+        x = jnp.concatenate([obs, action], axis=-1)
+        qs = [Linear(1, scale=0.1)(Torso(self.hidden, nn.leaky_relu)(x))[..., 0] for _ in range(2)]
+        return qs[0], qs[1]
+
+
+class PeVFA(nn.Module):
+    """Policy-extended value function (ERL-Re2): Q(s, a, W) for a linear head W.
+
+    Each action row [w_a; b_a] of the head passes through a small MLP; the row embeddings are averaged, so the
+    embedding does not depend on the order of actions, and concatenated to [s, a]. Two such Q functions (each with
+    its own head encoder) form the twin.  The release reshapes the head's flat PyTorch vector into rows, which mixes
+    weight and bias entries across rows; here each row is exactly one action's weights and bias.
+    """
+    hidden: Sequence[int] = (400, 300)
+    embed: int = 64
+
+    @nn.compact
+    def __call__(self, obs, action, head):
+        rows = head.T                          # [actions, features + 1]
+        qs = []
+        for _ in range(2):
+            z = nn.leaky_relu(Linear(self.embed)(rows))
+            z = nn.leaky_relu(Linear(self.embed)(z))
+            z = Linear(self.embed)(z).mean(axis=-2)            # [embed]
+            z = jnp.broadcast_to(z, obs.shape[:-1] + z.shape)
+            x = jnp.concatenate([obs, action, z], axis=-1)
+            qs.append(Linear(1, scale=0.1)(Torso(self.hidden, nn.leaky_relu)(x))[..., 0])
+        return qs[0], qs[1]

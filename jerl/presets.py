@@ -1,0 +1,76 @@
+"""The paper's algorithms as short compositions of mechanisms, and its per-task settings as data.
+
+A preset is ``(Config fields, HParams overrides)``. Per-task numbers come from the authors' release
+(``evorainbow-spec.md``): pop 5, H 200, sigma_init 1e-3, damp_limit 1e-5; Table 8/9 for the rest.
+"""
+from __future__ import annotations
+
+from jerl.config import Config, HParams, replace_hparams
+
+# task -> (theta = P(real evaluation), noise magnitude = initial damp, tau_EA) of EvoRainbow
+EVORAINBOW_TASKS = {
+    "ant": (0.2, 1e-4, 0.1),
+    "swimmer": (0.4, 1e-3, 0.3),
+    "walker2d": (0.6, 1e-1, 0.1),
+    "humanoid": (0.8, 1e-2, 0.1),
+}
+# task -> (noise magnitude, tau_EA[, gamma]) of EvoRainbow-Exp (theta = 1: never the surrogate)
+EVORAINBOW_EXP_TASKS = {
+    "ant": (1e-3, 0.1),
+    "swimmer": (1e-3, 0.1, 0.999),
+    "walker2d": (1e-3, 0.1),
+    "humanoid": (1e-1, 0.0),
+}
+# Tasks the paper does not cover get the middle of its grids.
+DEFAULT_EVORAINBOW = (0.5, 1e-3, 0.1)
+DEFAULT_EVORAINBOW_EXP = (1e-3, 0.1)
+
+# Small tasks for quick runs on a CPU: narrower networks and shorter warm-up, same mechanisms.
+SMALL_TASKS = {
+    "pendulum": dict(hidden=(64, 64), critic_hidden=(64, 64), warmup_frames=2_000, learning_starts=1_000,
+                     horizon=50, num_test_episodes=4, buffer_size=100_000, frames=30_000),
+    "point": dict(hidden=(32, 32), critic_hidden=(32, 32), warmup_frames=500, learning_starts=250,
+                  horizon=10, num_test_episodes=4, buffer_size=50_000, frames=10_000),
+}
+
+
+def _td3(env):
+    return dict(architecture="private", ea="none", pop_size=0, surrogate="none", soft_update=False,
+                inject_every=0, use_pevfa=False), {}
+
+
+def _evorainbow(env):
+    theta, damp, tau = EVORAINBOW_TASKS.get(env, DEFAULT_EVORAINBOW)
+    return (dict(architecture="shared", ea="cem", pop_size=5, surrogate="critic_hstep", soft_update=True,
+                 inject_every=1, use_pevfa=True),
+            {"theta": theta, "cem.damp_init": damp, "tau_ea": tau})
+
+
+def _evorainbow_exp(env):
+    damp, tau, *gamma = EVORAINBOW_EXP_TASKS.get(env, DEFAULT_EVORAINBOW_EXP)
+    hp = {"theta": 1.0, "cem.damp_init": damp, "tau_ea": tau}
+    if gamma:
+        hp["td3.gamma"] = gamma[0]
+    return (dict(architecture="private", ea="cem", pop_size=5, surrogate="none", soft_update=True,
+                 inject_every=1, use_pevfa=False), hp)
+
+
+PRESETS = {
+    "td3": _td3,
+    "evorainbow": _evorainbow,
+    "evorainbow-exp": _evorainbow_exp,
+}
+
+
+def names() -> list[str]:
+    return sorted(PRESETS)
+
+
+def make(algo: str, env: str, **config_overrides) -> tuple[Config, HParams]:
+    """The preset ``algo`` on task ``env``; ``config_overrides`` replace Config fields afterwards."""
+    if algo not in PRESETS:
+        raise ValueError(f"unknown algo {algo!r}: algo must be one of {', '.join(names())}")
+    fields, hp_overrides = PRESETS[algo](env)
+    fields = {**SMALL_TASKS.get(env, {}), **fields, **config_overrides}
+    config = Config(env=env, algo=algo, **fields)
+    return config, replace_hparams(HParams(), hp_overrides)
