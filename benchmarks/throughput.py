@@ -1,0 +1,159 @@
+"""Throughput harness: raw batched env steps/s, TD3 updates/s, and whole runs' frames/s, measured side by
+side in one process on whatever device JAX sees. Prints a table and writes JSON.
+
+    python benchmarks/throughput.py --env ant --out benchmarks/results/throughput.json
+    python benchmarks/throughput.py --quick          # small sizes, a minute on a CPU
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import envs  # noqa: E402
+from jerl import presets  # noqa: E402
+from jerl.algorithm import ERL  # noqa: E402
+from jerl.replay import replay_add, replay_init  # noqa: E402
+from jerl.train import stack_hparams, train  # noqa: E402
+
+
+def best_of(fn, repeats=3):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def env_steps(env_name, batches, steps, backend):
+    env = envs.make(env_name, **({"backend": backend} if backend else {}))
+    rows = []
+    for b in batches:
+        def run(key):
+            states = jax.vmap(env.reset)(jax.random.split(key, b))
+
+            def body(s, k):
+                a = jax.random.uniform(k, (b, env.action_size), minval=-1, maxval=1)
+                return jax.vmap(env.step)(s, a), ()
+            s, _ = jax.lax.scan(body, states, jax.random.split(key, steps))
+            return s.obs
+        f = jax.jit(run)
+        t = time.perf_counter()
+        jax.block_until_ready(f(jax.random.PRNGKey(0)))
+        compile_s = time.perf_counter() - t
+        sec = best_of(lambda: f(jax.random.PRNGKey(1)))
+        rows.append({"batch": b, "steps_per_s": b * steps / sec, "ms_per_batched_step": 1e3 * sec / steps,
+                     "compile_s": compile_s})
+    return rows
+
+
+def td3_updates(env_name, algo, seeds_list, n_updates, config_overrides):
+    rows = []
+    config, hp = presets.make(algo, env_name, **config_overrides)
+    erl = ERL(config)
+    for n_seeds in seeds_list:
+        keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
+        hps = stack_hparams([hp] * n_seeds)
+        obs_size, act_size = erl.env.spec.observation_size, erl.env.spec.action_size
+        fill = min(config.buffer_size, 100_000)
+
+        def setup(key, hp):
+            s = erl.init(key, hp)
+            k1, k2 = jax.random.split(key)
+            rows = {"obs": jax.random.normal(k1, (fill, obs_size)), "action": jnp.tanh(jax.random.normal(k2, (fill, act_size))),
+                    "reward": jax.random.normal(k1, (fill,)), "next_obs": jax.random.normal(k2, (fill, obs_size)),
+                    "terminated": jnp.zeros((fill,), bool)}
+            return s.replace(buffer=replay_add(replay_init(jax.tree.map(lambda x: x[0], rows), config.buffer_size),
+                                               rows, jnp.ones((fill,), bool)))
+        states = jax.jit(jax.vmap(setup))(keys, hps)
+
+        def train_n(s, key):
+            heads = None
+            if erl.learner.use_pevfa:
+                heads = jnp.stack([erl.arch.head(s.learner.actor)] * (config.pop_size + 1))
+            learner, _ = erl.learner.train(s.learner, s.buffer, key, n_updates, s.hp.td3, heads, True)
+            return learner.critic
+        f = jax.jit(jax.vmap(train_n))
+        jax.block_until_ready(f(states, keys))
+        sec = best_of(lambda: f(states, keys))
+        rows.append({"algo": algo, "seeds": n_seeds, "updates_per_s_per_seed": n_updates / sec,
+                     "updates_per_s_total": n_updates * n_seeds / sec})
+    return rows
+
+
+def full_run(env_name, algo, seeds, frames, config_overrides):
+    config, hp = presets.make(algo, env_name, frames=frames, **config_overrides)
+    _, summary = train(config, hp, list(range(seeds)), out_dir=None, progress=False)
+    gens = np.asarray(summary["generations"])
+    return {"algo": algo, "seeds": seeds, "frames_per_seed": frames,
+            "wall_s": summary["wall_s"], "first_chunk_s_incl_compile": summary["first_chunk_s_incl_compile"],
+            "frames_per_s_total": summary["frames_per_s"], "generations": gens.tolist(),
+            "rl_return_mean": summary["rl_return_mean"]}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="ant")
+    p.add_argument("--backend", default=None)
+    p.add_argument("--batches", type=int, nargs="+", default=[1, 6, 26, 64, 256, 1024, 4096])
+    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--updates", type=int, default=2000)
+    p.add_argument("--update-seeds", type=int, nargs="+", default=[1, 3, 5])
+    p.add_argument("--run-frames", type=int, default=30_000)
+    p.add_argument("--run-seeds", type=int, default=3)
+    p.add_argument("--algos", nargs="+", default=["td3", "evorainbow", "evorainbow-exp"])
+    p.add_argument("--quick", action="store_true", help="tiny sizes for a smoke test on a CPU")
+    p.add_argument("--out", default=None)
+    a = p.parse_args()
+    overrides = {}
+    if a.backend:
+        overrides["env_options"] = (("backend", a.backend),)
+    if a.quick:
+        a.env, a.batches, a.steps, a.updates, a.update_seeds, a.run_frames, a.run_seeds = (
+            "pendulum", [1, 16], 50, 200, [1, 2], 3000, 2)
+    def save():
+        if a.out:
+            os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
+            with open(a.out, "w") as f:
+                json.dump(result, f, indent=2)
+
+    device = jax.devices()[0]
+    result = {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
+              "python": platform.python_version(), "env": a.env, "backend": a.backend}
+    print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}", flush=True)
+    result["env_steps"] = env_steps(a.env, a.batches, a.steps, a.backend)
+    for r in result["env_steps"]:
+        print(f"env {a.env} batch {r['batch']:>5}: {r['steps_per_s']:>12,.0f} steps/s "
+              f"({r['ms_per_batched_step']:.2f} ms per batched step, compile {r['compile_s']:.1f}s)", flush=True)
+    save()
+    result["updates"] = []
+    for algo in a.algos:
+        result["updates"] += td3_updates(a.env, algo, a.update_seeds, a.updates, overrides)
+    for r in result["updates"]:
+        print(f"learner of {r['algo']:<15} x{r['seeds']}: {r['updates_per_s_per_seed']:>9,.0f} updates/s per seed, "
+              f"{r['updates_per_s_total']:>9,.0f} total", flush=True)
+    save()
+    result["runs"] = []
+    for algo in a.algos:
+        result["runs"].append(full_run(a.env, algo, a.run_seeds, a.run_frames, overrides))
+        save()
+        r = result["runs"][-1]
+        print(f"run {r['algo']:<15} x{r['seeds']} seeds, {r['frames_per_seed']} frames: {r['wall_s']:.1f}s "
+              f"({r['frames_per_s_total']:,.0f} frames/s total; first chunk incl. compile "
+              f"{r['first_chunk_s_incl_compile']:.1f}s)", flush=True)
+    if a.out:
+        print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
