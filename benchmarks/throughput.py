@@ -93,7 +93,7 @@ def td3_updates(env_name, algo, seeds_list, n_updates, config_overrides):
 
 def full_run(env_name, algo, seeds, frames, config_overrides):
     config, hp = presets.make(algo, env_name, frames=frames, **config_overrides)
-    _, summary = train(config, hp, list(range(seeds)), out_dir=None, progress=False)
+    _, summary = train(config, hp, list(range(seeds)), out_dir=None, progress=None)
     gens = np.asarray(summary["generations"])
     return {"algo": algo, "seeds": seeds, "frames_per_seed": frames,
             "wall_s": summary["wall_s"], "first_chunk_s_incl_compile": summary["first_chunk_s_incl_compile"],

@@ -40,9 +40,10 @@ def make_train(config: Config):
 
 
 def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[int], out_dir: str | None = None,
-          progress: bool = True, final_episodes: int = 10):
+          progress: bool | None = True, final_episodes: int = 10):
     """Run ``len(seeds)`` runs side by side in one program. ``hparams`` is one HParams for every run or one per
-    seed (a sweep). Returns the final states and a summary dict (also written to ``out_dir/final.json``)."""
+    seed (a sweep). ``progress``: True a progress bar, False a line per chunk, None silence.
+    Returns the final states and a summary dict (also written to ``out_dir/final.json``)."""
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("seeds must name at least one seed")
@@ -60,7 +61,7 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
     state = init(keys, stack_hparams(hps))
 
     bar = None
-    if progress:
+    if progress is True:
         from tqdm import tqdm
         bar = tqdm(total=config.frames, unit="frame", unit_scale=True, dynamic_ncols=True)
     start = time.perf_counter()
@@ -87,6 +88,8 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
                 elapsed = time.perf_counter() - start
                 bar.set_postfix(fps=f"{frames.mean() / elapsed:,.0f}", rl_test=f"{rl:.1f}",
                                 champion=f"{champ:.1f}", refresh=False)
+            if bar is None and progress is not None:
+                _print_chunk(last, frames, time.perf_counter() - start, compile_s)
             done_frames = new_done
             if frames.min() >= config.frames:
                 break
@@ -109,6 +112,14 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
     logger.write_final(summary)
     logger.close()
     return state, summary
+
+
+def _print_chunk(last: dict, frames, elapsed: float, compile_s: float) -> None:
+    rl = np.nanmean([r.get("rl_test_return", np.nan) for r in last.values()])
+    champ = [r.get("champion_test_return", np.nan) for r in last.values()]
+    champ = f" champion_test {np.nanmean(champ):.1f}" if np.isfinite(champ).any() else ""
+    print(f"frames {int(frames.min()):>9,} | {elapsed:7.1f}s (first chunk {compile_s:.1f}s) | "
+          f"{frames.sum() / elapsed:9,.0f} frames/s | rl_test {rl:.1f}{champ}", flush=True)
 
 
 def _rows(metrics: dict, seeds: list[int]) -> list[dict]:

@@ -51,7 +51,9 @@ class TD3State:
 
 def _optimizer(max_norm=1.0):
     # lr is applied outside so that it can be a traced hyperparameter; clipping norm likewise is rebuilt per call.
-    return optax.chain(optax.clip_by_global_norm(max_norm), optax.scale_by_adam(eps=1e-8))
+    # optax.flatten runs Adam on one concatenated vector: a few kernels per step instead of a few per leaf, which
+    # is what a small-network update on a GPU is limited by.
+    return optax.flatten(optax.chain(optax.clip_by_global_norm(max_norm), optax.scale_by_adam(eps=1e-8)))
 
 
 def _adam_step(params, grads, opt_state, lr, max_norm):
@@ -93,7 +95,7 @@ class TD3:
         actor = self.arch.init_genome(k_actor, scale=0.1)   # the release scales the RL head's init by 0.1
         critic = self.critic.init(k_critic, obs, act)
         pevfa = self.pevfa.init(k_pevfa, obs, act, self.arch.head(actor)) if self.use_pevfa else {}
-        opt = {name: _optimizer().init(p) for name, p in
+        opt = {name: _optimizer().init(p) if jax.tree.leaves(p) else () for name, p in
                dict(shared=shared, actor=actor, critic=critic, pevfa=pevfa).items()}
         return TD3State(shared, shared, actor, actor, critic, critic, pevfa, pevfa, opt, jnp.zeros((), jnp.int32))
 
@@ -101,9 +103,10 @@ class TD3:
         return self.arch.act(state.shared, state.actor, obs)
 
     # ---- one gradient iteration ------------------------------------------------------------------------------
-    def update(self, state: TD3State, batch, key, iteration, hp: TD3Params, heads, ea_active):
-        """One iteration of the release's loop: PeVFA, critic, then (every ``policy_delay``) actor, representation
-        and all target networks. ``heads`` [K, ...] are the population's and RL's heads the PeVFA learns about."""
+    def update(self, state: TD3State, batch, key, policy_step: bool, hp: TD3Params, heads, ea_active):
+        """One iteration of the release's loop: PeVFA, critic, then (if ``policy_step``, a static flag) actor,
+        representation and all target networks. ``heads`` [K, ...] are the population's and RL's heads the PeVFA
+        learns about."""
         k_pv, k_noise, k_rep = jax.random.split(key, 3)
         metrics = {}
         if self.use_pevfa:
@@ -120,7 +123,7 @@ class TD3:
         state = state.replace(critic=critic, opt={**state.opt, "critic": critic_opt})
         metrics["critic_loss"] = c_loss
 
-        def policy_step(state):
+        def policy_update(state):
             a_loss, g_actor = jax.value_and_grad(losses.actor_loss)(
                 state.actor, state.shared, state.critic, batch, self.arch, self.critic)
             opt = dict(state.opt)
@@ -147,8 +150,9 @@ class TD3:
             )
             return state, a_loss
 
-        state, a_loss = jax.lax.cond(iteration % self.policy_delay == 0, policy_step,
-                                     lambda s: (s, jnp.zeros(())), state)
+        a_loss = jnp.zeros(())
+        if policy_step:
+            state, a_loss = policy_update(state)
         metrics["actor_loss"] = a_loss
         return state.replace(updates=state.updates + 1), metrics
 
@@ -160,18 +164,35 @@ class TD3:
         if heads is None:
             heads = self.arch.head(state.actor)[None]
         ea_active = jnp.asarray(ea_active)
-        zero = {"critic_loss": 0.0, "actor_loss": 0.0, **({"pevfa_loss": 0.0} if self.use_pevfa else {})}
-        zero = jax.tree.map(lambda x: jnp.zeros((), jnp.float32), zero)
+        D = self.policy_delay
 
-        def body(i, carry):
-            state, sums = carry
+        def iteration(state, i, policy_step: bool):
             k_batch, k_update = jax.random.split(jax.random.fold_in(key, i))
             batch = replay_sample(buffer, k_batch, self.batch_size)
-            state, m = self.update(state, batch, k_update, i, hp, heads, ea_active)
-            return state, jax.tree.map(jnp.add, sums, m)
+            return self.update(state, batch, k_update, policy_step, hp, heads, ea_active)
 
-        state, sums = jax.lax.fori_loop(0, num_updates, body, (state, zero))
+        def group(g, carry):
+            # The release counts iterations from 0 in every call and trains the policy when i % D == 0. Running
+            # D iterations per loop trip makes that static structure rather than a branch per iteration (an
+            # un-vmapped branch costs a device->host round trip per iteration on a GPU).
+            state, sums = carry
+            for j in range(D):
+                state, m = iteration(state, g * D + j, j == 0)
+                sums = jax.tree.map(jnp.add, sums, m)
+            return state, sums
+
+        zero = {"critic_loss": 0.0, "actor_loss": 0.0, **({"pevfa_loss": 0.0} if self.use_pevfa else {})}
+        zero = jax.tree.map(lambda x: jnp.zeros((), jnp.float32), zero)
+        full = num_updates // D
+        state, sums = jax.lax.fori_loop(0, full, group, (state, zero))
+        # The leftover iterations (fewer than D; with D = 2 at most one, a policy iteration) run masked.
+        for j in range(D - 1):
+            i = full * D + j
+            new, m = iteration(state, i, j == 0)
+            live = i < num_updates
+            state = jax.tree.map(lambda a, b: jnp.where(live, a, b), new, state)
+            sums = jax.tree.map(lambda t, x: t + jnp.where(live, x, 0.0), sums, m)
         n = jnp.maximum(num_updates, 1).astype(jnp.float32)
-        n_policy = jnp.maximum((num_updates + self.policy_delay - 1) // self.policy_delay, 1).astype(jnp.float32)
+        n_policy = jnp.maximum((num_updates + D - 1) // D, 1).astype(jnp.float32)
         means = {k: v / (n_policy if k == "actor_loss" else n) for k, v in sums.items()}
         return state, means
