@@ -18,16 +18,20 @@ from jerl.networks import Torso, apply_head, init_head
 
 
 @dataclasses.dataclass(frozen=True)
-class Shared:
+class _Architecture:
     obs_size: int
     action_size: int
-    hidden: Sequence[int] = (400, 300)
-    name: str = "shared"
-    has_shared = True
+    hidden: Sequence[int] = (400, 300)   # the state representation (shared or per actor)
 
     @property
     def _torso(self):
         return Torso(tuple(self.hidden))
+
+
+@dataclasses.dataclass(frozen=True)
+class Shared(_Architecture):
+    name = "shared"
+    has_shared = True
 
     def init_shared(self, key) -> Any:
         return self._torso.init(key, jnp.zeros((self.obs_size,)))
@@ -47,16 +51,9 @@ class Shared:
 
 
 @dataclasses.dataclass(frozen=True)
-class Private:
-    obs_size: int
-    action_size: int
-    hidden: Sequence[int] = (400, 300)
-    name: str = "private"
+class Private(_Architecture):
+    name = "private"
     has_shared = False
-
-    @property
-    def _torso(self):
-        return Torso(tuple(self.hidden))
 
     def init_shared(self, key) -> Any:
         return {}

@@ -83,8 +83,8 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
             new_done = int(min(frames.min(), config.frames))
             if bar is not None:
                 bar.update(new_done - done_frames)
-                rl = np.nanmean([r.get("rl_test_return", np.nan) for r in last.values()])
-                champ = np.nanmean([r.get("champion_test_return", np.nan) for r in last.values()])
+                rl = _nanmean(r.get("rl_test_return") for r in last.values())
+                champ = _nanmean(r.get("champion_test_return") for r in last.values())
                 elapsed = time.perf_counter() - start
                 bar.set_postfix(fps=f"{frames.mean() / elapsed:,.0f}", rl_test=f"{rl:.1f}",
                                 champion=f"{champ:.1f}", refresh=False)
@@ -106,18 +106,29 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
         "wall_s": wall, "first_chunk_s_incl_compile": compile_s,
         "frames_per_s": float(frames.sum() / wall),
         **{k: np.asarray(v).tolist() for k, v in final.items()},
-        **{f"{k}_mean": float(np.nanmean(v)) for k, v in final.items()},
-        **{f"{k}_std": float(np.nanstd(v)) for k, v in final.items()},
+        **{f"{k}_mean": _nanmean(np.asarray(v).reshape(-1)) for k, v in final.items()},
+        **{f"{k}_std": _nanstd(np.asarray(v).reshape(-1)) for k, v in final.items()},
     }
     logger.write_final(summary)
     logger.close()
     return state, summary
 
 
+def _nanmean(values) -> float:
+    """Mean of the finite values (NaN marks "not measured yet"), NaN if there are none."""
+    finite = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def _nanstd(values) -> float:
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.std(finite)) if finite else float("nan")
+
+
 def _print_chunk(last: dict, frames, elapsed: float, compile_s: float) -> None:
-    rl = np.nanmean([r.get("rl_test_return", np.nan) for r in last.values()])
-    champ = [r.get("champion_test_return", np.nan) for r in last.values()]
-    champ = f" champion_test {np.nanmean(champ):.1f}" if np.isfinite(champ).any() else ""
+    rl = _nanmean(r.get("rl_test_return") for r in last.values())
+    champ = _nanmean(r.get("champion_test_return") for r in last.values())
+    champ = f" champion_test {champ:.1f}" if np.isfinite(champ) else ""
     print(f"frames {int(frames.min()):>9,} | {elapsed:7.1f}s (first chunk {compile_s:.1f}s) | "
           f"{frames.sum() / elapsed:9,.0f} frames/s | rl_test {rl:.1f}{champ}", flush=True)
 
