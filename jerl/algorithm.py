@@ -47,6 +47,11 @@ class State:
     generation: jax.Array   # int32
 
 
+def _all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
+
+
 class ERL:
     """Static structure of a run; ``init`` and ``step`` are pure and jit/vmap-safe."""
 
@@ -186,6 +191,7 @@ class ERL:
             "champion_test_return": (jnp.where(s.has_champion, test_returns[:n_test].mean(), nan)
                                      if N and n_test else nan),
             "rl_test_return": test_returns[-n_test:].mean() if n_test else nan,
+            "params_finite": _all_finite((learner.shared, learner.actor, learner.critic, learner.pevfa, ea)),
             **losses,
         }
         new = s.replace(key=key, learner=learner, buffer=buffer, ea=ea, rl_slot=rl_slot,

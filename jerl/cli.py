@@ -10,11 +10,14 @@ import tyro
 
 
 def train(
-    env: str = "pendulum",
-    algo: str = "evorainbow",
+    env: Optional[str] = None,
+    algo: Optional[str] = None,
     frames: Optional[int] = None,
-    seeds: tuple[int, ...] = (0,),
+    seeds: Optional[tuple[int, ...]] = None,
     out: Optional[str] = None,
+    resume: Optional[str] = None,
+    checkpoint_every: int = 10,
+    keep_checkpoints: int = 3,
     backend: Optional[str] = None,
     episode_length: Optional[int] = None,
     pop_size: Optional[int] = None,
@@ -26,11 +29,15 @@ def train(
     """Train ALGO on ENV for FRAMES stored frames, all SEEDS side by side in one compiled program.
 
     Args:
-        env: task name (`jerl list` shows them).
-        algo: algorithm preset (`jerl list` shows them).
+        env: task name (`jerl list` shows them); default pendulum.
+        algo: algorithm preset (`jerl list` shows them); default evorainbow.
         frames: stored frames per seed (population + RL); default: the preset's (1M, or less on small tasks).
-        seeds: one run per seed, vmapped together.
-        out: output folder (config.json, metrics.csv, tb/, final.json); default runs/ALGO-ENV-TIME.
+        seeds: one run per seed, vmapped together; default 0.
+        out: output folder (config.json, metrics.csv, tb/, checkpoints/, final.json); default runs/ALGO-ENV-TIME.
+        resume: a run folder to continue exactly where its last checkpoint left it (its saved config is used;
+            flags given with it must agree with that config).
+        checkpoint_every: save the whole training state every this many chunks (0: only at the end).
+        keep_checkpoints: how many checkpoints to keep.
         backend: physics backend of Brax tasks (mjx, positional, generalized, spring).
         episode_length: time limit of an episode.
         pop_size: population size (EA presets).
@@ -41,8 +48,25 @@ def train(
     """
     from jerl import presets
     from jerl.config import replace_hparams
-    from jerl.train import train as run_train
+    from jerl.train import load_run, train as run_train
 
+    if resume is not None:
+        config, hparams, saved_seeds = load_run(resume)
+        given = {k: v for k, v in dict(env=env, algo=algo, frames=frames, pop_size=pop_size, num_envs=num_envs,
+                                       gens_per_chunk=gens_per_chunk).items() if v is not None}
+        options = dict(config.env_options)
+        options.update({k: v for k, v in dict(backend=backend, episode_length=episode_length).items()
+                        if v is not None})
+        config = config.replace(**given, env_options=tuple(sorted(options.items())))
+        overrides = _parse_overrides(hp)
+        hparams = [replace_hparams(h, overrides) for h in hparams]
+        _, summary = run_train(config, hparams, seeds or saved_seeds, out_dir=resume, progress=progress,
+                               checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints, resume=True)
+        _print_summary(summary, resume)
+        return summary
+
+    env = env or "pendulum"
+    algo = algo or "evorainbow"
     env_options = {}
     if backend is not None:
         env_options["backend"] = backend
@@ -55,11 +79,16 @@ def train(
     config, hparams = presets.make(algo, env, **overrides)
     hparams = replace_hparams(hparams, _parse_overrides(hp))
     out = out or os.path.join("runs", f"{algo}-{env}-{time.strftime('%Y%m%d-%H%M%S')}")
-    _, summary = run_train(config, hparams, seeds, out_dir=out, progress=progress)
+    _, summary = run_train(config, hparams, seeds or (0,), out_dir=out, progress=progress,
+                           checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints)
+    _print_summary(summary, out)
+    return summary
+
+
+def _print_summary(summary: dict, out: str) -> None:
     print(json.dumps({k: summary[k] for k in summary if not isinstance(summary[k], list) or k == "seeds"},
                      indent=2))
     print(f"results in {out}")
-    return summary
 
 
 def list_() -> None:
@@ -86,7 +115,7 @@ def _parse_overrides(items) -> dict:
 def main(argv=None) -> None:
     try:
         tyro.extras.subcommand_cli_from_dict({"train": train, "list": list_}, args=argv)
-    except ValueError as e:   # configuration errors name the field; show them without a traceback
+    except (ValueError, FileNotFoundError, FloatingPointError) as e:   # these name the cause: no traceback
         raise SystemExit(f"error: {e}") from None
 
 

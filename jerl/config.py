@@ -58,6 +58,20 @@ class Config:
         d["env_options"] = dict(self.env_options)
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "Config":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown config field(s) {', '.join(unknown)}: fields are {', '.join(sorted(names))}")
+        d = dict(d)
+        for name in ("hidden", "critic_hidden"):
+            if name in d:
+                d[name] = tuple(d[name])
+        if "env_options" in d:
+            d["env_options"] = tuple(sorted(dict(d["env_options"]).items()))
+        return cls(**d)
+
 
 @struct.dataclass
 class HParams:
@@ -70,6 +84,13 @@ class HParams:
     def to_dict(self) -> dict:
         return {"td3": _floats(self.td3), "cem": _floats(self.cem), "theta": float(self.theta),
                 "tau_ea": float(self.tau_ea)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "HParams":
+        flat = {k: v for k, v in d.items() if k in ("theta", "tau_ea")}
+        for group in ("td3", "cem"):
+            flat.update({f"{group}.{k}": v for k, v in d.get(group, {}).items()})
+        return replace_hparams(cls(), flat)
 
 
 def _floats(dc) -> dict:
@@ -101,19 +122,28 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
         if not ok:
             raise ValueError(f"config.{field} = {value!r} is not allowed: {field} must be {allowed}")
 
+    def is_int(v):
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    need(isinstance(config.env, str), "env", config.env, "a task name (a string)")
     need(config.architecture in ARCHITECTURES, "architecture", config.architecture, f"one of {ARCHITECTURES}")
     need(config.ea in EAS, "ea", config.ea, f"one of {EAS}")
     need(config.surrogate in SURROGATES, "surrogate", config.surrogate, f"one of {SURROGATES}")
     for name in ("batch_size", "buffer_size", "num_envs", "horizon", "frames", "gens_per_chunk"):
-        need(isinstance(getattr(config, name), int) and getattr(config, name) >= 1, name, getattr(config, name),
-             "an integer >= 1")
+        v = getattr(config, name)
+        need(is_int(v) and v >= 1, name, v, "an integer >= 1")
     for name in ("pop_size", "num_test_episodes", "warmup_frames", "learning_starts", "inject_every"):
-        need(isinstance(getattr(config, name), int) and getattr(config, name) >= 0, name, getattr(config, name),
-             "an integer >= 0")
+        v = getattr(config, name)
+        need(is_int(v) and v >= 0, name, v, "an integer >= 0")
+    for name in ("soft_update", "use_pevfa"):
+        need(isinstance(getattr(config, name), bool), name, getattr(config, name), "True or False")
     for name in ("hidden", "critic_hidden"):
         v = getattr(config, name)
-        need(len(v) >= 1 and all(isinstance(w, int) and w >= 1 for w in v), name, v,
+        need(isinstance(v, tuple) and len(v) >= 1 and all(is_int(w) and w >= 1 for w in v), name, v,
              "a non-empty tuple of integers >= 1")
+    need(isinstance(config.env_options, tuple) and all(isinstance(o, tuple) and len(o) == 2 and
+                                                       isinstance(o[0], str) for o in config.env_options),
+         "env_options", config.env_options, "a tuple of (name, value) pairs")
     need(config.batch_size <= config.buffer_size, "batch_size", config.batch_size,
          f"<= buffer_size ({config.buffer_size})")
     if config.ea == "cem":
@@ -129,14 +159,27 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
         need(config.horizon <= episode_length, "horizon", config.horizon,
              f"<= the episode length ({episode_length})")
     if hp is not None:
-        checks = {"theta": hp.theta, "tau_ea": hp.tau_ea, "td3.tau": hp.td3.tau, "td3.gamma": hp.td3.gamma}
-        for name, v in checks.items():
+        validate_hparams(hp)
+
+
+def validate_hparams(hp: HParams) -> None:
+    """Probabilities and rates in [0, 1], everything else finite and >= 0; the error names the field."""
+    def number(name, v):
+        try:
             v = float(v)
-            need(0.0 <= v <= 1.0, name, v, "a number in [0, 1]")
-        for name in ("lr_actor", "lr_critic", "lr_shared", "lr_pevfa", "policy_noise", "noise_clip",
-                     "expl_noise", "max_grad_norm"):
-            v = float(getattr(hp.td3, name))
-            need(math.isfinite(v) and v >= 0, f"td3.{name}", v, "a finite number >= 0")
-        for name in ("sigma_init", "damp_init", "damp_limit"):
-            v = float(getattr(hp.cem, name))
-            need(math.isfinite(v) and v >= 0, f"cem.{name}", v, "a finite number >= 0")
+        except (TypeError, ValueError):
+            raise ValueError(f"hparam {name} = {v!r} is not allowed: {name} must be a number") from None
+        return v
+
+    unit = {"theta": hp.theta, "tau_ea": hp.tau_ea, "td3.tau": hp.td3.tau, "td3.gamma": hp.td3.gamma,
+            "cem.damp_decay": hp.cem.damp_decay}
+    for name, v in unit.items():
+        v = number(name, v)
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"hparam {name} = {v!r} is not allowed: {name} must be a number in [0, 1]")
+    rest = {**{f"td3.{f.name}": getattr(hp.td3, f.name) for f in dataclasses.fields(hp.td3)},
+            **{f"cem.{f.name}": getattr(hp.cem, f.name) for f in dataclasses.fields(hp.cem)}}
+    for name, v in rest.items():
+        v = number(name, v)
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"hparam {name} = {v!r} is not allowed: {name} must be a finite number >= 0")

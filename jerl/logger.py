@@ -57,6 +57,22 @@ class RunLogger:
         if self.out_dir:
             write_json(os.path.join(self.out_dir, "config.json"), obj)
 
+    def truncate_rows(self, n: int) -> None:
+        """Keep the header and the first ``n`` rows of metrics.csv (a resume recomputes the rest; a torn last row
+        from a killed run goes too)."""
+        if not self.out_dir:
+            return
+        path = os.path.join(self.out_dir, "metrics.csv")
+        if not os.path.exists(path):
+            return
+        with open(path, newline="") as f:
+            lines = f.read().splitlines(keepends=True)
+        keep = lines[:n + 1] if n else []
+        tmp = path + ".tmp"
+        with open(tmp, "w", newline="") as f:
+            f.writelines(keep)
+        os.replace(tmp, path)
+
     def write_rows(self, rows: list[dict]) -> None:
         if not self.out_dir or not rows:
             return

@@ -1,8 +1,10 @@
 """The run loop: a chunked ``lax.scan`` of generation steps, ``vmap``-ed over runs (seeds and/or sweep points),
-with logging between chunks.  ``make_train`` is the pure core (PureJaxRL style); ``train`` adds the host loop."""
+with logging, checkpoints and the NaN guard between chunks.  ``make_train`` is the pure core (PureJaxRL style);
+``train`` adds the host loop."""
 from __future__ import annotations
 
-import dataclasses
+import json
+import os
 import time
 from typing import Sequence
 
@@ -13,6 +15,12 @@ import numpy as np
 from jerl.algorithm import ERL, State
 from jerl.config import Config, HParams, validate
 from jerl.logger import RunLogger, flat_row
+
+LOSSES = ("critic_loss", "actor_loss", "pevfa_loss")
+
+
+class NonFiniteError(FloatingPointError):
+    """A loss or a parameter became NaN/Inf; the run stopped before writing anything from that generation on."""
 
 
 def stack_hparams(hps: Sequence[HParams]) -> HParams:
@@ -39,10 +47,40 @@ def make_train(config: Config):
     return algo, init, run_chunk
 
 
+def run_record(config: Config, hps: Sequence[HParams], seeds: Sequence[int]) -> dict:
+    """What identifies a run: a resume must match it exactly."""
+    return {"config": config.to_dict(), "hparams": [hp.to_dict() for hp in hps], "seeds": list(seeds)}
+
+
+def load_run(out_dir: str) -> tuple[Config, list[HParams], list[int]]:
+    path = os.path.join(out_dir, "config.json")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"resume: {out_dir} holds no config.json, so it is not a jerl run folder")
+    with open(path) as f:
+        rec = json.load(f)
+    return Config.from_dict(rec["config"]), [HParams.from_dict(h) for h in rec["hparams"]], rec["seeds"]
+
+
+def _check_same_run(saved: dict, now: dict) -> None:
+    def diff(a, b, path):
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(set(a) | set(b)):
+                diff(a.get(k), b.get(k), f"{path}.{k}" if path else k)
+        elif a != b:
+            raise ValueError(f"cannot resume into a different run: {path} was {a!r} in the saved run, now {b!r}")
+    now = json.loads(json.dumps(now))     # compare as saved: tuples become lists
+    diff({k: saved.get(k) for k in now}, now, "")
+
+
 def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[int], out_dir: str | None = None,
-          progress: bool | None = True, final_episodes: int = 10):
+          progress: bool | None = True, final_episodes: int = 10, checkpoint_every: int = 10,
+          keep_checkpoints: int = 3, resume: bool = False):
     """Run ``len(seeds)`` runs side by side in one program. ``hparams`` is one HParams for every run or one per
     seed (a sweep). ``progress``: True a progress bar, False a line per chunk, None silence.
+
+    With ``out_dir``, the whole state is checkpointed every ``checkpoint_every`` chunks (0: only at the end) and
+    at the end, keeping the last ``keep_checkpoints``; ``resume=True`` continues the run saved there exactly
+    (metrics rows written after its last checkpoint are dropped and recomputed, so none is duplicated).
     Returns the final states and a summary dict (also written to ``out_dir/final.json``)."""
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -50,15 +88,37 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
     hps = list(hparams) if isinstance(hparams, (list, tuple)) else [hparams] * len(seeds)
     if len(hps) != len(seeds):
         raise ValueError(f"got {len(hps)} hparams for {len(seeds)} seeds: give one, or one per seed")
+    if checkpoint_every < 0:
+        raise ValueError(f"checkpoint_every = {checkpoint_every} is not allowed: checkpoint_every must be >= 0")
+    if resume and out_dir is None:
+        raise ValueError("resume needs out_dir, the folder of the run to continue")
     algo, init, run_chunk = make_train(config)
     for hp in hps:
         validate(config, hp, algo.env.spec.episode_length)
-
-    logger = RunLogger(out_dir)
-    logger.write_config({"config": config.to_dict(), "hparams": [hp.to_dict() for hp in hps], "seeds": seeds,
-                         "jax": jax.__version__, "device": str(jax.devices()[0].device_kind)})
+    record = run_record(config, hps, seeds)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    state = init(keys, stack_hparams(hps))
+    hp_batch = stack_hparams(hps)
+
+    ckpt = None
+    chunks_done, rows_done = 0, 0
+    if out_dir is not None:
+        from jerl.checkpoint import Checkpointer
+        ckpt_dir = os.path.join(out_dir, "checkpoints")
+        if resume:
+            with open(os.path.join(out_dir, "config.json")) as f:
+                _check_same_run(json.load(f), record)
+        elif os.path.isdir(ckpt_dir) and os.listdir(ckpt_dir):
+            raise ValueError(f"out_dir {out_dir} already holds a run with checkpoints: resume it or pick another")
+        ckpt = Checkpointer(ckpt_dir, keep_checkpoints)
+    logger = RunLogger(out_dir)
+    if resume and ckpt.latest_step() is not None:
+        state, meta = ckpt.restore(jax.eval_shape(init, keys, hp_batch))
+        chunks_done, rows_done = meta["chunks"], meta["rows"]
+        logger.truncate_rows(rows_done)
+    else:
+        logger.truncate_rows(0)
+        logger.write_config({**record, "jax": jax.__version__, "device": str(jax.devices()[0].device_kind)})
+        state = init(keys, hp_batch)
 
     bar = None
     if progress is True:
@@ -66,37 +126,45 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
         bar = tqdm(total=config.frames, unit="frame", unit_scale=True, dynamic_ncols=True)
     start = time.perf_counter()
     compile_s = None
-    done_frames = 0
+    done_frames = int(min(np.asarray(state.frames).min(), config.frames))
+    if bar is not None:
+        bar.update(done_frames)
     last = {}
     try:
-        while True:
+        while done_frames < config.frames:
             t0 = time.perf_counter()
             state, metrics = run_chunk(state)
             metrics = jax.device_get(metrics)
             if compile_s is None:
                 compile_s = time.perf_counter() - t0
-            rows = _rows(metrics, seeds)
+            rows, problem = _rows(metrics, seeds)
             logger.write_rows(rows)
+            rows_done += len(rows)
+            if problem:
+                raise NonFiniteError(problem + (f"; the last good checkpoint is in {ckpt.directory}" if ckpt else ""))
+            chunks_done += 1
             for row in rows:
                 last[row["run"]] = row
             frames = np.asarray(metrics["frames"][:, -1])
             new_done = int(min(frames.min(), config.frames))
+            if ckpt is not None and checkpoint_every and chunks_done % checkpoint_every == 0:
+                ckpt.save(chunks_done, state, {"chunks": chunks_done, "rows": rows_done})
+            elapsed = time.perf_counter() - start
             if bar is not None:
                 bar.update(new_done - done_frames)
-                rl = _nanmean(r.get("rl_test_return") for r in last.values())
-                champ = _nanmean(r.get("champion_test_return") for r in last.values())
-                elapsed = time.perf_counter() - start
-                bar.set_postfix(fps=f"{frames.mean() / elapsed:,.0f}", rl_test=f"{rl:.1f}",
-                                champion=f"{champ:.1f}", refresh=False)
-            if bar is None and progress is not None:
-                _print_chunk(last, frames, time.perf_counter() - start, compile_s)
+                bar.set_postfix(fps=f"{frames.mean() / elapsed:,.0f}",
+                                rl_test=f"{_nanmean(r.get('rl_test_return') for r in last.values()):.1f}",
+                                champion=f"{_nanmean(r.get('champion_test_return') for r in last.values()):.1f}",
+                                refresh=False)
+            elif progress is False:
+                _print_chunk(last, frames, elapsed, compile_s)
             done_frames = new_done
-            if frames.min() >= config.frames:
-                break
     finally:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - start
+    if ckpt is not None and ckpt.latest_step() != chunks_done:
+        ckpt.save(chunks_done, state, {"chunks": chunks_done, "rows": rows_done})
     final = jax.device_get(jax.jit(jax.vmap(lambda s, k: algo.evaluate(s, k, final_episodes)))(
         state, jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(keys)))
     frames = np.asarray(jax.device_get(state.frames))
@@ -104,13 +172,15 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
         "algo": config.algo, "env": config.env, "seeds": seeds,
         "frames": frames.tolist(), "generations": np.asarray(jax.device_get(state.generation)).tolist(),
         "wall_s": wall, "first_chunk_s_incl_compile": compile_s,
-        "frames_per_s": float(frames.sum() / wall),
+        "frames_per_s": float(frames.sum() / wall) if wall > 0 else float("nan"),
         **{k: np.asarray(v).tolist() for k, v in final.items()},
         **{f"{k}_mean": _nanmean(np.asarray(v).reshape(-1)) for k, v in final.items()},
         **{f"{k}_std": _nanstd(np.asarray(v).reshape(-1)) for k, v in final.items()},
     }
     logger.write_final(summary)
     logger.close()
+    if ckpt is not None:
+        ckpt.close()
     return state, summary
 
 
@@ -133,15 +203,24 @@ def _print_chunk(last: dict, frames, elapsed: float, compile_s: float) -> None:
           f"{frames.sum() / elapsed:9,.0f} frames/s | rl_test {rl:.1f}{champ}", flush=True)
 
 
-def _rows(metrics: dict, seeds: list[int]) -> list[dict]:
-    """Rows for the generations that ran, per run, in order."""
+def _rows(metrics: dict, seeds: list[int]) -> tuple[list[dict], str | None]:
+    """Rows for the generations that ran, per run, in order, stopping before the first generation in which a loss
+    or a parameter is not finite (then the second value says which)."""
     runs, gens = np.asarray(metrics["active"]).shape
     rows = []
     for g in range(gens):
         for r in range(runs):
             if not metrics["active"][r, g]:
                 continue
-            row = {"run": r, "seed": seeds[r]}
-            row.update(flat_row({k: v[r, g] for k, v in metrics.items() if k != "active"}))
-            rows.append(row)
-    return rows
+            bad = [k for k in LOSSES if k in metrics and not np.isfinite(metrics[k][r, g])]
+            if not metrics["params_finite"][r, g]:
+                bad.append("parameters")
+            if bad:
+                return rows, (f"non-finite {' and '.join(bad)} at generation {int(metrics['generation'][r, g])} "
+                              f"(run {r}, seed {seeds[r]}, {int(metrics['frames'][r, g])} frames)")
+        for r in range(runs):
+            if metrics["active"][r, g]:
+                row = {"run": r, "seed": seeds[r]}
+                row.update(flat_row({k: v[r, g] for k, v in metrics.items() if k != "active"}))
+                rows.append(row)
+    return rows, None

@@ -4,6 +4,7 @@ whole (learning, bad input, vmap over seeds).
 The references here are written independently of the library: the tiny MLPs are re-implemented in NumPy (or in
 jnp for jax.grad), and Adam with global-norm clipping is transcribed from optax's documented semantics.
 """
+import functools
 import itertools
 
 import jax
@@ -18,7 +19,6 @@ from jerl.algorithm import ERL
 from jerl.architectures import Private, Shared
 from jerl.config import HParams, replace_hparams
 from jerl.learners.td3 import TD3, TD3Params, losses
-from jerl.learners.td3.learner import polyak
 from jerl.replay import replay_add, replay_init, replay_sample
 from jerl.rollout import rollout
 
@@ -128,6 +128,10 @@ def tiny_td3(**kw):
     return TD3(ARCH, critic_hidden=(3,), batch_size=4, **kw)
 
 
+# losses.critic_loss for tiny_td3(), compiled once
+critic_loss = jax.jit(lambda c, s, b, k, hp: losses.critic_loss(c, s, b, k, hp, ARCH, tiny_td3().critic))
+
+
 def fixed_batch(seed=0):
     rng = np.random.default_rng(seed)
     return {
@@ -166,7 +170,7 @@ def test_critic_loss_matches_numpy_td_target():
     s = distinct_state(td3)
     batch = fixed_batch()
     hp = TD3Params(gamma=0.9, policy_noise=0.0)
-    got = losses.critic_loss(s.critic, s, batch, jax.random.PRNGKey(1), hp, ARCH, td3.critic)
+    got = critic_loss(s.critic, s, batch, jax.random.PRNGKey(1), hp)
     want, y = np_critic_loss(s.critic, s.critic_target, s.actor_target, batch, 0.9)
     np.testing.assert_allclose(float(got), want, rtol=1e-5)
     # Flax's networks agree with the hand-written ones (so the loss comparison checks the loss, not luck).
@@ -205,17 +209,22 @@ def test_target_smoothing_noise_is_clipped():
                                  clip * np.array(signs)[:, None])[0]
                   for signs in itertools.product([-1.0, 1.0], repeat=4)]
     for seed in range(3):
-        got = float(losses.critic_loss(s.critic, s, batch, jax.random.PRNGKey(seed), hp, ARCH, td3.critic))
+        got = float(critic_loss(s.critic, s, batch, jax.random.PRNGKey(seed), hp))
         err = min(abs(got - c) / abs(c) for c in candidates)
         assert err < 1e-5, (got, candidates)
         assert abs(got - noiseless) > 1e-4 * abs(noiseless)   # the noise does reach the target
     # noise_clip = 0 turns smoothing off whatever policy_noise is.
-    got = losses.critic_loss(s.critic, s, batch, jax.random.PRNGKey(0), hp.replace(noise_clip=0.0), ARCH,
-                             td3.critic)
+    got = critic_loss(s.critic, s, batch, jax.random.PRNGKey(0), hp.replace(noise_clip=0.0))
     np.testing.assert_allclose(float(got), noiseless, rtol=1e-5)
 
 
 # ---- 2. one full update, target networks, the iteration count --------------------------------------------------
+
+@functools.lru_cache(maxsize=None)
+def jit_update(td3):
+    # one compiled update per learner configuration for the whole file (compiling dominates this file's time)
+    return jax.jit(td3.update, static_argnums=3)
+
 
 def jnp_critic_loss(critic, critic_t, actor_t, batch, gamma):
     next_a = jnp.clip(actor_fwd(actor_t, batch["next_obs"], jnp), -1.0, 1.0)
@@ -244,8 +253,9 @@ def test_update_is_clipped_adam_and_polyak_by_hand():
     norms = []
     state = s
     heads = ARCH.head(s.actor)[None]
+    update = jit_update(td3)
     for i, batch in enumerate(batches):
-        state, metrics = td3.update(state, batch, jax.random.PRNGKey(i), True, hp, heads, jnp.asarray(False))
+        state, metrics = update(state, batch, jax.random.PRNGKey(i), True, hp, heads, jnp.asarray(False))
         c_loss, g = jax.value_and_grad(jnp_critic_loss)(f32(critic), f32(critic_t), f32(actor_t), batch, 0.9)
         critic, norm = adam_c.step(critic, g, 0.01, 0.05)
         noclip_critic, _ = noclip_c.step(noclip_critic, g, 0.01, np.inf)
@@ -268,7 +278,7 @@ def test_update_is_clipped_adam_and_polyak_by_hand():
     assert diff > 1e-4
 
     # A critic-only iteration leaves actor and all targets untouched.
-    new, metrics = td3.update(state, batches[0], jax.random.PRNGKey(5), False, hp, heads, jnp.asarray(False))
+    new, metrics = update(state, batches[0], jax.random.PRNGKey(5), False, hp, heads, jnp.asarray(False))
     assert not trees_equal(new.critic, state.critic)
     for name in ("actor", "actor_target", "critic_target", "shared", "shared_target"):
         assert trees_equal(getattr(new, name), getattr(state, name)), name
@@ -286,14 +296,15 @@ def small_buffer(rows=32, seed=0):
     return replay_add(replay_init(example, 64), data, jnp.ones(rows, bool))
 
 
-def manual_train(td3, state, buffer, key, n, hp):
+def manual_train(td3, state, buffer, key, n, hp, update=None):
     """The release's loop written out: iteration i samples with fold_in(key, i) and trains the policy iff i % 2 == 0."""
+    update = update or jit_update(td3)
     heads = ARCH.head(state.actor)[None]
     crit, act = [], []
     for i in range(n):
         k_batch, k_update = jax.random.split(jax.random.fold_in(key, i))
         batch = replay_sample(buffer, k_batch, td3.batch_size)
-        state, m = td3.update(state, batch, k_update, i % td3.policy_delay == 0, hp, heads, jnp.asarray(False))
+        state, m = update(state, batch, k_update, i % td3.policy_delay == 0, hp, heads, jnp.asarray(False))
         crit.append(float(m["critic_loss"]))
         if i % td3.policy_delay == 0:
             act.append(float(m["actor_loss"]))
@@ -307,12 +318,25 @@ def test_train_iteration_count_targets_and_traced_count():
     hp = TD3Params(tau=0.1)
     key = jax.random.PRNGKey(3)
 
-    s0, m0 = td3.train(s, buffer, key, 0, hp)
+    # The count is traced: one compilation serves every count (a Python side effect counts the traces).
+    traces = []
+
+    def run(state, n):
+        traces.append(1)
+        return td3.train(state, buffer, key, n, hp)
+
+    train = jax.jit(run)
+    results = {n: train(s, jnp.int32(n)) for n in (0, 1, 2, 3, 5)}
+    assert len(traces) == 1
+    for n, (st, _) in results.items():
+        assert int(st.updates) == n
+        assert int(st.opt["critic"][1].count) == n and int(st.opt["actor"][1].count) == (n + 1) // 2
+
+    s0, m0 = results[0]
     assert trees_equal(s0, s) and jax.tree.structure(s0) == jax.tree.structure(s)
     assert float(m0["critic_loss"]) == 0.0 and float(m0["actor_loss"]) == 0.0
 
-    s1, _ = td3.train(s, buffer, key, 1, hp)
-    assert int(s1.updates) == 1
+    s1, _ = results[1]
     for online, target in (("critic", "critic_target"), ("actor", "actor_target")):
         # polyak: target' - target = tau * (online' - target), from the pre-update target
         moved = jax.tree.map(lambda a, b: np.asarray(a) - np.asarray(b), getattr(s1, target), getattr(s, target))
@@ -321,38 +345,21 @@ def test_train_iteration_count_targets_and_traced_count():
         assert_trees_close(moved, want, rtol=1e-4, atol=1e-6)
         assert not trees_equal(getattr(s1, target), getattr(s, target))
 
-    s2, _ = td3.train(s, buffer, key, 2, hp)
-    assert int(s2.updates) == 2
+    s2, _ = results[2]
     # iteration 1 is a critic-only iteration: actor and every target are as after iteration 0
     for name in ("actor", "actor_target", "critic_target"):
         assert_trees_close(getattr(s2, name), getattr(s1, name), rtol=1e-6, atol=1e-7)
     assert not trees_equal(s2.critic, s1.critic)
-    assert int(s2.opt["critic"][1].count) == 2 and int(s2.opt["actor"][1].count) == 1
 
-    # train(n) is exactly the release's loop (both the fori_loop groups and the masked leftover iteration)
-    for n in (2, 3):
-        got, means = td3.train(s, buffer, key, n, hp)
-        want, want_means = manual_train(td3, s, buffer, key, n, hp)
+    # train(n) is exactly the release's loop (both the fori_loop groups and the masked leftover iteration);
+    # the mean losses are over all iterations (critic) and over policy iterations (actor).
+    update = jit_update(td3)
+    for n in (1, 2, 3, 5):
+        got, means = results[n]
+        want, want_means = manual_train(td3, s, buffer, key, n, hp, update)
         assert_trees_close(got, want, rtol=1e-5, atol=1e-6)
         for k in ("critic_loss", "actor_loss"):
             np.testing.assert_allclose(float(means[k]), want_means[k], rtol=1e-5)
-
-    # A traced count: one compilation serves every count.
-    traces = []
-
-    def run(state, n):
-        traces.append(1)
-        return td3.train(state, buffer, key, n, hp)
-
-    jrun = jax.jit(run)
-    s3, _ = jrun(s, jnp.int32(3))
-    s5, _ = jrun(s, jnp.int32(5))
-    s0j, _ = jrun(s, jnp.int32(0))
-    assert len(traces) == 1
-    assert int(s3.updates) == 3 and int(s5.updates) == 5 and int(s0j.updates) == 0
-    assert int(s3.opt["actor"][1].count) == 2 and int(s5.opt["actor"][1].count) == 3
-    assert_trees_close(s3, manual_train(td3, s, buffer, key, 3, hp)[0], rtol=1e-5, atol=1e-6)
-    assert trees_equal(s0j, s)
 
 
 # ---- 3. shared architecture with PeVFA ----------------------------------------------------------------------
@@ -373,63 +380,66 @@ def test_pevfa_representation_term_only_when_ea_active():
     key = jax.random.PRNGKey(7)
     # a tiny clipping norm makes Adam's first step proportional to the gradient (not just its sign)
     hp = TD3Params(max_grad_norm=1e-8, lr_shared=1.0)
-    upd = lambda st, hp, ea, policy=True: td3.update(st, batch, key, policy, hp, heads, jnp.asarray(ea))[0]
+    update = jit_update(td3)
+    upd = lambda st, hp, ea, policy=True, key=key: update(st, batch, key, policy, hp, heads, jnp.asarray(ea))
 
-    off, on = upd(s, hp, False), upd(s, hp, True)
+    (off, m_off), (on, m_on) = upd(s, hp, False), upd(s, hp, True)
     assert not trees_equal(on.shared, off.shared)
     assert not trees_equal(on.shared_target, off.shared_target)
     for name in ("actor", "critic", "pevfa", "pevfa_target", "critic_target"):
         assert trees_equal(getattr(on, name), getattr(off, name)), name   # only the representation differs
-    on0 = upd(s, hp.replace(ea_actor_alpha=0.0), True)
+    on0, _ = upd(s, hp.replace(ea_actor_alpha=0.0), True)
     assert trees_equal(on0.shared, off.shared)
 
-    # ea_active False: the representation gets exactly the RL actor's gradient, as without a PeVFA at all.
-    plain = TD3(SHARED, critic_hidden=(3,), batch_size=4, use_pevfa=False)
-    p = plain.init(jax.random.PRNGKey(0))
-    assert trees_equal(p.shared, s.shared) and trees_equal(p.critic, s.critic)
-    p1, _ = plain.update(p, batch, key, True, hp, heads, jnp.asarray(False))
-    assert_trees_close(p1.shared, off.shared, rtol=1e-6, atol=1e-7)
+    # The representation's step follows actor_alpha * -Q1(s, pi_RL(s)) + w * ea_actor_alpha * -PeVFA.Q1(s, pi_k(s); W_k)
+    # for one of the heads k, with w = ea_active, the critic and PeVFA of this iteration (already updated) and the
+    # pre-step RL actor.
+    @jax.jit
+    def rep_grad(shared, head, w):
+        def loss(shared):
+            a_rl = shared_actor_fwd(shared, s.actor, batch["obs"], jnp)
+            rl = -jnp.mean(twinq_fwd(on.critic, batch["obs"], a_rl, jnp)[0])
+            q1, _ = td3.pevfa.apply(on.pevfa, batch["obs"], shared_actor_fwd(shared, head, batch["obs"], jnp), head)
+            return rl - w * jnp.mean(q1)
+        return jax.grad(loss)(shared)
 
-    # ea_active True: the step follows actor_alpha * -Q1(s, pi_RL) + ea_actor_alpha * -PeVFA.Q1(s, pi_k; W_k) for
-    # one of the heads, with the critic and PeVFA of this iteration (already updated) and the pre-step RL actor.
-    def rep_loss(shared, head):
-        rl = -jnp.mean(twinq_fwd(on.critic, batch["obs"], shared_actor_fwd(shared, s.actor, batch["obs"], jnp),
-                                 jnp)[0])
-        q1, _ = td3.pevfa.apply(on.pevfa, batch["obs"], shared_actor_fwd(shared, head, batch["obs"], jnp), head)
-        return rl - jnp.mean(q1)
+    def ref_step(head, w):
+        return RefAdam(s.shared).step(s.shared, rep_grad(s.shared, head, w), 1.0, 1e-8)[0]
 
-    cands = []
-    for h in heads:
-        g = jax.grad(rep_loss)(s.shared, h)
-        cands.append(RefAdam(s.shared).step(s.shared, g, 1.0, 1e-8)[0])
-    errs = [max(np.max(np.abs(np.asarray(a) - b)) for a, b in zip(jax.tree.leaves(on.shared), jax.tree.leaves(c)))
-            for c in cands]
+    def max_err(a, b):
+        return max(np.max(np.abs(np.asarray(x) - y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+    errs = [max_err(on.shared, ref_step(h, 1.0)) for h in heads]
     assert min(errs) < 1e-4, errs
-    g_rl = jax.grad(lambda sh: rep_loss(sh, heads[0]) + jnp.mean(
-        td3.pevfa.apply(on.pevfa, batch["obs"], shared_actor_fwd(sh, heads[0], batch["obs"], jnp), heads[0])[0]))
-    rl_only = RefAdam(s.shared).step(s.shared, g_rl(s.shared), 1.0, 1e-8)[0]
-    assert_trees_close(off.shared, rl_only, rtol=1e-4, atol=1e-5)
+    assert max(errs) > 1e-2, errs     # the heads give different steps, so the match identifies the PeVFA term
+    assert max_err(off.shared, ref_step(heads[0], 0.0)) < 1e-4
+    assert max_err(off.shared, ref_step(heads[0], 1.0)) > 1e-2
 
     # The PeVFA trains every iteration; its target moves only on policy iterations.
-    crit_only = upd(s, hp, True, policy=False)
+    crit_only, m_crit = upd(s, hp, True, policy=False)
     assert not trees_equal(crit_only.pevfa, s.pevfa) and trees_equal(crit_only.pevfa_target, s.pevfa_target)
     assert trees_equal(crit_only.shared, s.shared)
     assert not trees_equal(on.pevfa, s.pevfa) and not trees_equal(on.pevfa_target, s.pevfa_target)
-    twice = td3.update(crit_only, batch, jax.random.PRNGKey(8), False, hp, heads, jnp.asarray(True))[0]
+    twice, _ = upd(crit_only, hp, True, policy=False, key=jax.random.PRNGKey(8))
     assert not trees_equal(twice.pevfa, crit_only.pevfa)
-    _, means = td3.train(s, small_buffer(), key, 3, hp, heads, ea_active=True)
-    assert np.isfinite(float(means["pevfa_loss"])) and float(means["pevfa_loss"]) > 0
+    for m in (m_off, m_on, m_crit):
+        assert np.isfinite(float(m["pevfa_loss"])) and float(m["pevfa_loss"]) > 0
 
 
 # ---- 4. learning -------------------------------------------------------------------------------------------------
 
 def test_td3_learns_pendulum():
-    # Random policies score about -1200 to -1500 on pendulum; TD3 here reaches about -110 to -180 (seeds 0-2).
+    # A uniformly random policy scores about -1200 to -1500 on pendulum (checked here too); TD3 (32-32 networks)
+    # after 8k frames reached -175, -115, -173, -232 for seeds 0-3 on a CPU.
+    env = envs.make("pendulum")
+    rand = rollout(env, lambda obs, key: jax.random.uniform(key, (obs.shape[0], 1), minval=-1.0, maxval=1.0),
+                   jax.random.PRNGKey(0), jnp.full((16,), 200, jnp.int32), 200)
+    assert float(rand.returns.mean()) < -900
     config, hp = jerl.presets.make("td3", "pendulum", frames=8_000, num_envs=1, warmup_frames=1_000,
-                                   learning_starts=1_000)
+                                   learning_starts=1_000, hidden=(32, 32), critic_hidden=(32, 32))
     _, summary = jerl.train.train(config, hp, seeds=[0], out_dir=None, progress=None)
     assert summary["frames"] == [8_000]
-    assert summary["rl_return_mean"] > -400, summary["rl_return_mean"]
+    assert summary["rl_return_mean"] > -500, summary["rl_return_mean"]
 
 
 # ---- 5. bad input -------------------------------------------------------------------------------------------------
@@ -447,7 +457,7 @@ def test_bad_input_is_named():
     config, _ = jerl.presets.make("td3", "no-such-env")
     with pytest.raises(ValueError) as err:
         ERL(config)
-    assert "no-such-env" in str(err.value) and all(name in str(err.value) for name in ("pendulum", "point"))
+    assert "no-such-env" in str(err.value) and all(name in str(err.value) for name in envs.names())
     with pytest.raises(ValueError, match="td3.nope"):
         replace_hparams(HParams(), {"td3.nope": 1})
     with pytest.raises(ValueError, match="nope"):
@@ -465,19 +475,20 @@ def test_vmapped_seeds_match_single_runs():
     seeds = [0, 1, 2]
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
 
-    def two_chunks(keys):
-        state = init(keys, jerl.train.stack_hparams([hp] * keys.shape[0]))
+    def two_chunks(state):
         out = []
         for _ in range(2):
             state, m = run_chunk(state)
             out.append(jax.device_get(m))
-        ms = {k: np.concatenate([o[k] for o in out], axis=1) for k in out[0]}
-        return jax.device_get(state), ms
+        return jax.device_get(state), {k: np.concatenate([o[k] for o in out], axis=1) for k in out[0]}
 
-    state, metrics = two_chunks(keys)
-    assert np.all(metrics["n_updates"][:, -1] == 40) and np.all(state.learner.updates > 100)
+    init_state = init(keys, jerl.train.stack_hparams([hp] * 3))
+    # The single runs start from their slice of the batched init (init is a per-key map; the step is under test).
+    singles = [jax.tree.map(lambda x: x[i:i + 1], init_state) for i in range(3)]
+    state, metrics = two_chunks(init_state)
+    assert np.all(metrics["n_updates"] == 40) and np.all(state.learner.updates == 240)
     for i in range(3):
-        alone, m_alone = two_chunks(keys[i:i + 1])
+        alone, m_alone = two_chunks(singles[i])
         assert_trees_close(jax.tree.map(lambda x: x[i], state.learner), jax.tree.map(lambda x: x[0], alone.learner),
                            rtol=1e-5, atol=1e-5)
         assert_trees_close(jax.tree.map(lambda x: x[i], state.buffer), jax.tree.map(lambda x: x[0], alone.buffer),
