@@ -112,6 +112,7 @@ def main():
     p.add_argument("--run-frames", type=int, default=30_000)
     p.add_argument("--run-seeds", type=int, default=3)
     p.add_argument("--algos", nargs="+", default=["td3", "evorainbow", "evorainbow-exp"])
+    p.add_argument("--no-runs", action="store_true", help="skip the whole-run measurements")
     p.add_argument("--quick", action="store_true", help="tiny sizes for a smoke test on a CPU")
     p.add_argument("--out", default=None)
     a = p.parse_args()
@@ -144,7 +145,7 @@ def main():
               f"{r['updates_per_s_total']:>9,.0f} total", flush=True)
     save()
     result["runs"] = []
-    for algo in a.algos:
+    for algo in [] if a.no_runs else a.algos:
         result["runs"].append(full_run(a.env, algo, a.run_seeds, a.run_frames, overrides))
         save()
         r = result["runs"][-1]

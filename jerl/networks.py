@@ -67,15 +67,45 @@ def apply_head(head: jax.Array, features: jax.Array) -> jax.Array:
     return features @ head[:-1] + head[-1]
 
 
+def twin(module_cls):
+    """Two independent copies of ``module_cls`` evaluated as one batched network (parameters stacked on a
+    leading axis of 2): one batched matrix product per layer instead of two, which halves the kernel launches
+    that bound a small network's update on a GPU."""
+    return nn.vmap(module_cls, variable_axes={"params": 0}, split_rngs={"params": True},
+                   in_axes=None, out_axes=0, axis_size=2)
+
+
+class _Q(nn.Module):
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, x):
+        return Linear(1, scale=0.1)(Torso(self.hidden, nn.leaky_relu)(x))[..., 0]
+
+
 class TwinQ(nn.Module):
     """TD3's two critics on [s, a]: 400-300 with LayerNorm and leaky_relu, output layers scaled by 0.1."""
     hidden: Sequence[int] = (400, 300)
 
     @nn.compact
     def __call__(self, obs, action):
-        x = jnp.concatenate([obs, action], axis=-1)
-        qs = [Linear(1, scale=0.1)(Torso(self.hidden, nn.leaky_relu)(x))[..., 0] for _ in range(2)]
-        return qs[0], qs[1]
+        q = twin(_Q)(tuple(self.hidden), name="twin")(jnp.concatenate([obs, action], axis=-1))
+        return q[0], q[1]
+
+
+class _PolicyQ(nn.Module):
+    hidden: Sequence[int]
+    embed: int
+
+    @nn.compact
+    def __call__(self, obs, action, head):
+        rows = head.T                          # [actions, features + 1]
+        z = nn.leaky_relu(Linear(self.embed)(rows))
+        z = nn.leaky_relu(Linear(self.embed)(z))
+        z = Linear(self.embed)(z).mean(axis=-2)            # [embed]
+        z = jnp.broadcast_to(z, obs.shape[:-1] + z.shape)
+        x = jnp.concatenate([obs, action, z], axis=-1)
+        return Linear(1, scale=0.1)(Torso(self.hidden, nn.leaky_relu)(x))[..., 0]
 
 
 class PeVFA(nn.Module):
@@ -91,13 +121,5 @@ class PeVFA(nn.Module):
 
     @nn.compact
     def __call__(self, obs, action, head):
-        rows = head.T                          # [actions, features + 1]
-        qs = []
-        for _ in range(2):
-            z = nn.leaky_relu(Linear(self.embed)(rows))
-            z = nn.leaky_relu(Linear(self.embed)(z))
-            z = Linear(self.embed)(z).mean(axis=-2)            # [embed]
-            z = jnp.broadcast_to(z, obs.shape[:-1] + z.shape)
-            x = jnp.concatenate([obs, action, z], axis=-1)
-            qs.append(Linear(1, scale=0.1)(Torso(self.hidden, nn.leaky_relu)(x))[..., 0])
-        return qs[0], qs[1]
+        q = twin(_PolicyQ)(tuple(self.hidden), self.embed, name="twin")(obs, action, head)
+        return q[0], q[1]

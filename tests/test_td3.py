@@ -57,12 +57,13 @@ def shared_actor_fwd(shared, head, obs, xp):
 
 
 def twinq_fwd(critic, obs, action, xp):
-    p = critic["params"]
+    """The twin's parameters are stacked on a leading axis of 2 (one batched network)."""
     x = xp.concatenate([obs, action], axis=-1)
     qs = []
     for k in range(2):
-        h = torso_fwd(p[f"Torso_{k}"], x, lambda z: leaky_relu(z, xp), xp)
-        out = p[f"Linear_{k}"]
+        p = jax.tree.map(lambda v: v[k], critic["params"]["twin"])
+        h = torso_fwd(p["Torso_0"], x, lambda z: leaky_relu(z, xp), xp)
+        out = p["Linear_0"]
         qs.append((h @ xp.asarray(out["kernel"]) + xp.asarray(out["bias"]))[..., 0])
     return qs
 
