@@ -36,7 +36,7 @@ def constant_policy(actions):
 
 
 def reference(a, length, gamma):
-    """Returns, discounted return and obs sequence of a member playing ``length`` steps with action ``a``."""
+    """Return and discounted return of a member playing ``length`` steps with the constant action ``a``."""
     r = np.array([t + 1 + a for t in range(length)], np.float64)
     return r.sum(), (gamma ** np.arange(length) * r).sum()
 

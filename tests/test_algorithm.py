@@ -1,0 +1,487 @@
+"""The generation step (``jerl.algorithm.ERL``) and the run loop (``jerl.train``): determinism, one compilation,
+vmap over seeds and over a hyperparameter sweep, the semantics of a generation, and that it learns.
+
+Compiling a generation step is what costs time on a CPU, so every test here shares one of a few compiled
+programs (module-scoped fixtures):
+* ``point``: EvoRainbow on ``point`` with the preset's small settings (pop 5, H 10, warm-up 500 frames);
+* ``counter``: EvoRainbow on a deterministic test task whose returns are known exactly and where TD3 starts
+  late, so frame counts, surrogate fitness and the genetic soft update can be checked number for number;
+* ``counter_vmapped``: the run loop's vmapped program for that task, shared by the seed and the sweep tests.
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.base import Env, EnvSpec
+from envs.registry import _REGISTRY
+from jerl import population, presets
+from jerl import train as jtrain
+from jerl.algorithm import ERL
+
+# ---- a deterministic test-only task ------------------------------------------------------------------------------
+COUNTER = "jerl-test-counter"
+COUNTER_T = 20
+
+
+class CounterTask(Env):
+    """Fixed start, never terminates, reward of step t (0-based) = 1 + 0.1 t whatever the action; the observation
+    after t steps is [t / T, cos t, 1]. Every episode lasts exactly T steps, so every frame count is known."""
+
+    def __init__(self, episode_length: int = COUNTER_T):
+        self.spec = EnvSpec(COUNTER, (3,), 2, episode_length)
+
+    @staticmethod
+    def obs_at(t, T=COUNTER_T):
+        t = jnp.asarray(t, jnp.float32)
+        return jnp.stack([t / T, jnp.cos(t), jnp.ones(())])
+
+    def _reset(self, key):
+        return jnp.zeros((), jnp.int32), self.obs_at(0, self.spec.episode_length), {}
+
+    def _step(self, t, action):
+        reward = 1.0 + 0.1 * t.astype(jnp.float32)
+        t = t + 1
+        return t, self.obs_at(t, self.spec.episode_length), reward, False, {}
+
+
+COUNTER_RETURN = sum(1.0 + 0.1 * t for t in range(COUNTER_T))   # 39.0
+
+
+# ---- helpers ------------------------------------------------------------------------------------------------------
+def leaves_equal(a, b):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def leaves_close(a, b, tol=1e-5):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        x, y = np.asarray(x), np.asarray(y)
+        if np.issubdtype(x.dtype, np.floating):
+            np.testing.assert_allclose(x, y, rtol=tol, atol=tol)
+        else:
+            np.testing.assert_array_equal(x, y)
+
+
+def take(tree, i):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def any_leaf_differs(a, b):
+    return any(not np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def expected_samples(algo, s):
+    """The population a generation plays from state ``s``: the EA's ask (recomputed with the step's key split)
+    with the slot of last generation's injection holding the RL actor's flat genome. Returned as (ask, played)."""
+    _, k_ask, _, _, _ = jax.random.split(s.key, 5)
+    raw = np.asarray(algo.cem.ask(k_ask, s.ea))
+    played = raw.copy()
+    if int(s.rl_slot) >= 0:
+        played[int(s.rl_slot)] = np.asarray(population.flatten(s.learner.actor)[0])
+    return raw, played
+
+
+class Compiled:
+    """One ERL and its jitted step, with a Python counter of how often the step is traced."""
+
+    def __init__(self, config, hp):
+        self.config, self.hp = config, hp
+        self.algo = ERL(config)
+        self.traces = 0
+
+        def counted(s):
+            self.traces += 1
+            return self.algo.step(s)
+        self.step = jax.jit(counted)
+        # Eager: a jitted init spends ~5 s of XLA compile on its ~40 threefry parameter draws; eagerly it is
+        # cheaper, and its small kernels are shared between the configs of this file. (Python-number leaves
+        # become arrays, as the step returns them, so that the step's dispatch cache sees one signature.)
+        self.init = lambda key, hp: jax.tree.map(jnp.asarray, self.algo.init(key, hp))
+
+    def run(self, seed, gens, hp=None):
+        s = self.init(jax.random.PRNGKey(seed), self.hp if hp is None else hp)
+        states, metrics = [s], []
+        for _ in range(gens):
+            s, m = self.step(s)
+            states.append(s)
+            metrics.append(jax.device_get(m))
+        return states, metrics
+
+
+POINT_KW = dict(pop_size=5, num_test_episodes=2)     # otherwise the preset's small settings for point
+POINT_GENS = 20                                       # warm-up (500 frames) ends after generation 9
+
+
+@pytest.fixture(scope="module")
+def point():
+    config, hp = presets.make("evorainbow", "point", **POINT_KW)
+    assert config.warmup_frames == 500 and config.horizon == 10 and config.hidden == (32, 32)
+    return Compiled(config, hp)
+
+
+@pytest.fixture(scope="module")
+def point_run(point):
+    return point.run(0, POINT_GENS)
+
+
+@pytest.fixture(scope="module")
+def counter_registered():
+    """The counter task under a test-only name, registered only while this module's tests run (other modules
+    list every registered task)."""
+    mp = pytest.MonkeyPatch()
+    mp.setitem(_REGISTRY, COUNTER, lambda **kw: CounterTask(**kw))
+    yield
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def counter(counter_registered):
+    # TD3 starts late (after 700 stored frames: generation 10 at the earliest, later the more often the surrogate
+    # is used), so the generations before it check the soft update exactly, a run trains for at most 160
+    # iterations in 12 generations (see the vmap tests for why that matters), and in one vmapped batch some runs
+    # train while others do not.
+    config, hp = presets.make("evorainbow", COUNTER, pop_size=3, hidden=(8, 8), critic_hidden=(8, 8), horizon=5,
+                              warmup_frames=2 * COUNTER_T, learning_starts=700, num_test_episodes=2,
+                              buffer_size=2_000, batch_size=16)
+    return Compiled(config, hp)
+
+
+# ---- 1. determinism -------------------------------------------------------------------------------------------------
+def test_same_key_bit_identical_different_key_differs(point, point_run):
+    states, metrics = point_run
+    again, again_metrics = point.run(0, POINT_GENS)
+    leaves_equal(again[-1], states[-1])
+    for m, m2 in zip(metrics, again_metrics):
+        leaves_equal(m, m2)
+    # also after exactly 3 generations
+    leaves_equal(again[3], states[3])
+    other, _ = point.run(1, 3)
+    assert any_leaf_differs(other[3].learner.actor, states[3].learner.actor)
+    assert any_leaf_differs(other[3].buffer.data, states[3].buffer.data)
+    assert any_leaf_differs(other[3].ea.mean, states[3].ea.mean)
+
+
+# ---- 2. compiles once ----------------------------------------------------------------------------------------------
+def test_step_traces_once(point, point_run):
+    states, _ = point_run
+    s = states[-1]
+    for _ in range(3):
+        s, _ = point.step(s)
+    assert point.traces == 1
+    assert point.step._cache_size() == 1
+
+
+# ---- 4. semantics of a generation ----------------------------------------------------------------------------------
+def test_frames_warmup_and_surrogate_budget(point, point_run):
+    states, metrics = point_run
+    cfg = point.config
+    N, H, T = cfg.pop_size, cfg.horizon, point.algo.env.spec.episode_length
+    seen = {"warm": 0, "surrogate": 0, "real": 0}
+    for g, m in enumerate(metrics):
+        s, s1 = states[g], states[g + 1]
+        frames = int(s1.frames) - int(s.frames)
+        rl = int(s1.rl_frames) - int(s.rl_frames)
+        assert int(m["frames"]) == int(s1.frames) and int(m["rl_frames"]) == int(s1.rl_frames)
+        assert int(s1.buffer.size) - int(s.buffer.size) == frames          # every counted frame is stored
+        assert int(s1.buffer.position) == int(s1.buffer.size)              # (no wrap in this run)
+        assert 1 <= rl <= T
+        can_train = int(s1.buffer.size) >= cfg.learning_starts and int(s1.rl_frames) >= cfg.warmup_frames
+        assert int(m["n_updates"]) == (frames if can_train else 0)
+        assert int(m["generation"]) == g and int(s1.generation) == g + 1
+        if int(s.rl_frames) < cfg.warmup_frames:
+            seen["warm"] += 1
+            np.testing.assert_array_equal(m["fitness"], 0.0)
+            assert not m["used_surrogate"]
+            # the population plays nothing and the RL test episodes are not stored: only the explorer's frames
+            assert frames == rl
+            assert np.isnan(m["champion_test_return"])
+        else:
+            pop = frames - rl
+            if m["used_surrogate"]:
+                seen["surrogate"] += 1
+                assert N <= pop <= N * H
+            else:
+                seen["real"] += 1
+                assert N <= pop <= N * T
+                # a real evaluation: an undiscounted return of at most T steps, each -distance (<= 1.5 sqrt 2
+                # inside the box) and at most one +10 bonus
+                assert np.all(m["fitness"] <= 10.0) and np.all(m["fitness"] >= -1.5 * np.sqrt(2) * T)
+        # last generation's champion is tested (uncounted) once there is one, i.e. from the 2nd generation after warm-up
+        assert bool(s1.has_champion) == (int(s.rl_frames) >= cfg.warmup_frames)
+        assert np.isfinite(m["champion_test_return"]) == bool(s.has_champion)
+    assert seen["warm"] == 10 and seen["surrogate"] > 0 and seen["real"] > 0, seen
+
+
+def test_warmup_explorer_acts_uniformly_at_random(point, point_run):
+    states, _ = point_run
+    cfg = point.config
+    end = next(s for s in states if int(s.rl_frames) >= cfg.warmup_frames)
+    rows = int(end.buffer.size)
+    assert rows == int(end.rl_frames) >= cfg.warmup_frames        # only explorer rows so far
+    a = np.asarray(end.buffer.data["action"][:rows]).reshape(-1)
+    assert a.min() >= -1.0 and a.max() <= 1.0
+    # U(-1, 1): mean 0, std 1/sqrt(3), quartiles -0.5 / 0 / 0.5 (the untrained actor + N(0, 0.1) has std ~0.1)
+    assert abs(a.mean()) < 0.08
+    assert abs(a.std() - 1 / np.sqrt(3)) < 0.04
+    np.testing.assert_allclose(np.quantile(a, [0.25, 0.5, 0.75]), [-0.5, 0.0, 0.5], atol=0.1)
+    assert (np.abs(a) > 0.9).mean() > 0.05
+
+
+def test_injection_slot_and_cem_sees_rl_copy(point, point_run):
+    states, metrics = point_run
+    algo = point.algo
+    rl_parent_gens = rl_elite_gens = 0
+    for g, m in enumerate(metrics):
+        s, s1 = states[g], states[g + 1]
+        # injected every generation into the worst slot
+        assert int(s1.rl_slot) == int(np.argmin(m["fitness"]))
+        raw, played = expected_samples(algo, s)
+        # the population that was played: its elite is the champion, and CEM's update was computed from it
+        # (the ask is recomputed outside the step's program, so it may differ from it in the last bit)
+        np.testing.assert_allclose(np.asarray(s1.champion), played[int(m["elite"])], rtol=1e-6, atol=1e-8)
+        told = algo.cem.tell(jnp.asarray(played), jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
+        np.testing.assert_allclose(told.mean, s1.ea.mean, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(told.var, s1.ea.var, rtol=1e-6, atol=1e-9)
+        if g == 0:
+            assert int(s.rl_slot) == -1
+            continue
+        slot = int(s.rl_slot)
+        assert slot >= 0
+        # the slot holds the RL actor's genome (the one that came out of last generation's training) ...
+        rl_flat = np.asarray(population.flatten(s.learner.actor)[0])
+        assert not np.allclose(raw[slot], rl_flat, rtol=1e-3, atol=1e-5)
+        if int(m["elite"]) == slot:       # the RL copy won: the champion is the RL genome, bit for bit
+            rl_elite_gens += 1
+            np.testing.assert_array_equal(np.asarray(s1.champion), rl_flat)
+        # ... and when it is a parent, CEM's update differs from the one the raw ask would have given
+        parents = np.argsort(-np.asarray(m["fitness"]), kind="stable")[: algo.cem.parents]
+        if slot in parents:
+            rl_parent_gens += 1
+            raw_told = algo.cem.tell(jnp.asarray(raw), jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
+            assert not np.allclose(raw_told.mean, s1.ea.mean, rtol=1e-6, atol=1e-7)
+    assert rl_parent_gens > 0 and rl_elite_gens > 0
+
+
+def check_soft_update_flags(states, metrics, tau):
+    flags = []
+    for g, m in enumerate(metrics):
+        s = states[g]
+        elite, slot = int(m["elite"]), int(s.rl_slot)
+        assert elite == int(np.argmax(m["fitness"]))
+        assert bool(m["rl_is_elite"]) == (elite == slot)
+        expected = slot >= 0 and elite != slot and tau > 0
+        assert bool(m["soft_update"]) == expected, (g, elite, slot)
+        flags.append(expected)
+    return flags
+
+
+def test_soft_update_only_when_elite_is_not_rl(point, point_run):
+    states, metrics = point_run
+    flags = check_soft_update_flags(states, metrics, float(point.hp.tau_ea))
+    assert any(flags) and not all(flags)
+    # tau_EA = 0: never
+    states0, metrics0 = point.run(0, POINT_GENS, point.hp.replace(tau_ea=0.0))
+    assert not any(check_soft_update_flags(states0, metrics0, 0.0))
+    assert not any(bool(m["soft_update"]) for m in metrics0)
+
+
+# ---- 4b. exact numbers on the deterministic counter task ------------------------------------------------------------
+COUNTER_GENS = 16
+
+
+@pytest.fixture(scope="module")
+def counter_run(counter):
+    return counter.run(0, COUNTER_GENS)
+
+
+def test_counter_exact_frames_fitness_and_tests(counter, counter_run):
+    states, metrics = counter_run
+    algo, cfg = counter.algo, counter.config
+    N, H, T, E = cfg.pop_size, cfg.horizon, COUNTER_T, cfg.num_envs
+    gamma = float(counter.hp.td3.gamma)
+    window = sum(gamma ** t * (1.0 + 0.1 * t) for t in range(H))
+    s_h = CounterTask.obs_at(H)
+    kinds = []
+    for g, m in enumerate(metrics):
+        s, s1 = states[g], states[g + 1]
+        frames = int(s1.frames) - int(s.frames)
+        assert int(s1.buffer.size) - int(s.buffer.size) == frames
+        assert int(s1.rl_frames) - int(s.rl_frames) == E * T
+        can_train = int(s1.buffer.size) >= cfg.learning_starts
+        assert int(m["n_updates"]) == (frames if can_train else 0)
+        # the RL actor's greedy test episodes are never stored, nor counted; their return is known exactly
+        np.testing.assert_allclose(m["rl_test_return"], COUNTER_RETURN, rtol=1e-6)
+        if not bool(s.has_champion):
+            assert np.isnan(m["champion_test_return"])
+        else:
+            np.testing.assert_allclose(m["champion_test_return"], COUNTER_RETURN, rtol=1e-6)
+        if int(s.rl_frames) < cfg.warmup_frames:
+            kinds.append("warm")
+            assert frames == E * T                                  # population plays nothing
+            np.testing.assert_array_equal(m["fitness"], 0.0)
+        elif m["used_surrogate"]:
+            kinds.append("surrogate")
+            assert frames == N * H + E * T                          # H steps each, tests not stored
+            # fitness = sum_{t<H} g^t r_t + g^H Q1(s_H, pi_i(s_H)) with the online critic before this generation
+            _, played = expected_samples(algo, s)
+            genomes = jax.vmap(algo.unravel)(jnp.asarray(played))
+            a_h = jax.vmap(algo.arch.act, (None, 0, None))(s.learner.shared, genomes, s_h)
+            q1, _ = algo.learner.critic.apply(s.learner.critic, jnp.tile(s_h, (N, 1)), a_h)
+            np.testing.assert_allclose(m["fitness"], window + gamma ** H * np.asarray(q1), rtol=1e-5, atol=1e-5)
+            assert len(set(np.asarray(m["fitness"]).tolist())) == N  # the critic tells the members apart
+        else:
+            kinds.append("real")
+            assert frames == N * T + E * T                          # full episodes, tests not stored
+            np.testing.assert_allclose(m["fitness"], COUNTER_RETURN, rtol=1e-6)
+        assert int(s1.frames) == sum({"warm": E * T, "surrogate": N * H + E * T, "real": (N + E) * T}[k]
+                                     for k in kinds)
+    assert kinds[:2] == ["warm", "warm"] and "surrogate" in kinds and "real" in kinds, kinds
+
+
+def test_counter_soft_update_blends_actor_and_target(counter, counter_run):
+    states, metrics = counter_run
+    algo, tau = counter.algo, float(counter.hp.tau_ea)
+    flags = check_soft_update_flags(states, metrics, tau)
+    untrained = [int(m["n_updates"]) == 0 for m in metrics]
+    assert any(f and u for f, u in zip(flags, untrained)), "no generation exercised the soft update"
+    assert not all(untrained)
+    for g, m in enumerate(metrics):
+        s, s1 = states[g], states[g + 1]
+        if not untrained[g]:
+            continue                  # TD3 moved the actor too
+        if bool(m["soft_update"]):
+            _, played = expected_samples(algo, s)
+            elite = algo.unravel(jnp.asarray(played[int(m["elite"])]))
+            for new, old in ((s1.learner.actor, s.learner.actor), (s1.learner.actor_target, s.learner.actor_target)):
+                expected = jax.tree.map(lambda o, e: tau * e + (1 - tau) * o, old, elite)
+                leaves_close(new, expected, tol=1e-6)
+        else:
+            # no TD3 training this generation: without a soft update the actor and its target stay bit for bit
+            leaves_equal(s1.learner.actor, s.learner.actor)
+            leaves_equal(s1.learner.actor_target, s.learner.actor_target)
+
+
+def test_counter_theta_extremes(counter):
+    for theta, surrogate in ((0.0, True), (1.0, False)):
+        states, metrics = counter.run(0, 6, counter.hp.replace(theta=theta))
+        post = [bool(m["used_surrogate"]) for s, m in zip(states, metrics)
+                if int(s.rl_frames) >= counter.config.warmup_frames]
+        assert len(post) == 4 and all(u == surrogate for u in post), (theta, post)
+    assert counter.traces == 1
+
+
+# ---- 3 and 5. vmap over seeds, and a vmapped 2 x 2 sweep, compile once -------------------------------------------------
+# One vmapped program (``make_train``: jit(vmap(scan(step)))) on the counter task, for 4 runs side by side.
+# TD3 amplifies float rounding: a 1e-7 relative nudge of the critic (same program, no vmap) moves the PeVFA of
+# the point config by ~1e-4 within ~200 gradient iterations (a leaky-ReLU pre-activation crossing zero flips a
+# gradient), and a vmapped program rounds differently from the unvmapped one, so a vmapped run matches its
+# separate run to 1e-5 only for the first couple of hundred iterations (measured: <= 2.4e-6 after 160 here, 1e-5
+# to 2e-4 after 320-400). The counter config trains at most 160 iterations in these 12 generations, and some runs
+# of a batch train (80 per generation) while others do not, which the vmapped loop must mask.
+SWEEP_CHUNK, SWEEP_CHUNKS = 4, 3
+
+
+@pytest.fixture(scope="module")
+def counter_vmapped(counter, counter_registered):
+    traces = []
+
+    class CountingERL(ERL):
+        def step(self, s):
+            traces.append(1)
+            return super().step(s)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(jtrain, "ERL", CountingERL)
+    try:
+        _, init, run_chunk = jtrain.make_train(counter.config.replace(gens_per_chunk=SWEEP_CHUNK))
+    finally:
+        mp.undo()
+
+    def run(seeds, hps):
+        states = init(jnp.stack([jax.random.PRNGKey(k) for k in seeds]), jtrain.stack_hparams(hps))
+        metrics = []
+        for _ in range(SWEEP_CHUNKS):
+            states, m = run_chunk(states)
+            metrics.append(jax.device_get(m))
+        assert np.asarray(metrics[-1]["active"]).all()
+        metrics = {k: np.concatenate([m[k] for m in metrics], axis=1) for k in metrics[0] if k != "active"}
+        return states, metrics          # metrics[name][run, generation]
+    return run, run_chunk, traces
+
+
+def check_matches_separate_runs(counter, states, metrics, seeds, hps):
+    gens = SWEEP_CHUNK * SWEEP_CHUNKS
+    for i, (seed, hp_i) in enumerate(zip(seeds, hps)):
+        ref_states, ref_metrics = counter.run(seed, gens, hp_i)
+        leaves_close(take(states, i), ref_states[gens])
+        for g in range(gens):
+            leaves_close({k: v[i, g] for k, v in metrics.items()}, ref_metrics[g])
+
+
+def test_vmap_over_seeds_equals_separate_runs(counter, counter_vmapped):
+    run, run_chunk, traces = counter_vmapped
+    seeds = [0, 1, 2, 3]
+    states, metrics = run(seeds, [counter.hp] * 4)
+    check_matches_separate_runs(counter, states, metrics, seeds, [counter.hp] * 4)
+    trained = metrics["n_updates"].sum(axis=1)
+    assert trained.max() > 0 and trained.min() == 0, trained                # unequal iteration counts in one batch
+    assert any_leaf_differs(take(states, 0).learner.critic, take(states, 1).learner.critic)
+    assert len(traces) == 1 and run_chunk._cache_size() == 1
+
+
+def test_sweep_2x2_compiles_once_and_matches_separate_runs(counter, counter_vmapped):
+    run, run_chunk, traces = counter_vmapped
+    grid = [counter.hp.replace(theta=th, tau_ea=tau) for th in (0.1, 0.9) for tau in (0.0, 0.5)]
+    seeds = [0, 0, 0, 0]
+    states, metrics = run(seeds, grid)
+    check_matches_separate_runs(counter, states, metrics, seeds, grid)
+    assert len(traces) == 1 and run_chunk._cache_size() == 1               # one program for seeds and sweeps
+    # the four points really are different runs: theta changes how often the surrogate is used, tau_EA the actor
+    surrogate_gens = metrics["used_surrogate"].sum(axis=1)
+    assert surrogate_gens[0] > surrogate_gens[2], surrogate_gens
+    assert not metrics["soft_update"][[0, 2]].any() and metrics["soft_update"][1].any()
+    assert any_leaf_differs(take(states, 0).learner.actor, take(states, 1).learner.actor)
+    assert any_leaf_differs(take(states, 0).learner.critic, take(states, 2).learner.critic)
+
+
+# ---- 6. learning -----------------------------------------------------------------------------------------------------
+# Baseline: the untrained RL actor's greedy test return in generation 0 of the same run (it barely moves: about -75,
+# 50 steps ~1.4 from the goal). Reaching the goal makes a return > 0 (+10 on arrival minus the distances on the way).
+# Seeds 0-3 reach RL / champion returns of about +3.5 to +4 by 4,000 frames with either algorithm.
+LEARN_FRAMES = 5_000
+
+
+def learn(compiled, seed=0):
+    """Run until LEARN_FRAMES; return (initial RL test return, RL and champion test returns of the last 5
+    generations, 2 greedy episodes each), frames."""
+    s = compiled.init(jax.random.PRNGKey(seed), compiled.hp)
+    metrics = []
+    while int(s.frames) < LEARN_FRAMES:
+        s, m = compiled.step(s)
+        metrics.append(jax.device_get(m))
+    last = metrics[-5:]
+    return (float(metrics[0]["rl_test_return"]), float(np.mean([m["rl_test_return"] for m in last])),
+            float(np.mean([m["champion_test_return"] for m in last])), int(s.frames))
+
+
+def test_evorainbow_learns_point(point):
+    before, rl, champion, frames = learn(point)
+    print(f"evorainbow point: initial RL test return {before:.1f} -> RL {rl:.1f}, champion {champion:.1f} "
+          f"(last 5 generations) after {frames} frames")
+    assert before < -40
+    assert rl > 0.0 and rl > before + 40
+    assert champion > before + 40
+
+
+def test_evorainbow_exp_learns_point():
+    config, hp = presets.make("evorainbow-exp", "point", num_test_episodes=2)
+    assert config.architecture == "private" and config.surrogate == "none" and float(hp.theta) == 1.0
+    before, rl, champion, frames = learn(Compiled(config, hp))
+    print(f"evorainbow-exp point: initial RL test return {before:.1f} -> RL {rl:.1f}, champion {champion:.1f} "
+          f"(last 5 generations) after {frames} frames")
+    assert before < -40
+    assert rl > 0.0 and rl > before + 40
+    assert champion > before + 40
