@@ -91,6 +91,13 @@ def test_killed_twice_and_resumed_run_equals_uninterrupted_run(tmp_path):
     fa, fb = (json.load(open(os.path.join(d, "final.json"))) for d in (straight, killed))
     assert fa["rl_return"] == fb["rl_return"] and fa["champion_return"] == fb["champion_return"]
 
+    # Resuming into a different config is refused with the field named, and changes nothing on disk.
+    r = _run(CLI[:4] + ["--resume", killed, "--pop-size", "7"])
+    assert r.wait(timeout=120) != 0
+    assert "config.pop_size was 5 in the saved run, now 7" in r.stderr.read().decode()
+    with open(os.path.join(killed, "metrics.csv")) as f:
+        assert f.read().splitlines() == rows_straight
+
 
 def _small():
     return presets.make("evorainbow", "point", frames=1500, gens_per_chunk=2, num_test_episodes=2)
