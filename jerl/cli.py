@@ -25,6 +25,7 @@ def train(
     gens_per_chunk: Optional[int] = None,
     hp: tuple[str, ...] = (),
     progress: bool = True,
+    devices: Optional[int] = None,
 ) -> dict:
     """Train ALGO on ENV for FRAMES stored frames, all SEEDS side by side in one compiled program.
 
@@ -45,6 +46,9 @@ def train(
         gens_per_chunk: generations per compiled chunk; logging happens between chunks.
         hp: hyperparameter overrides such as theta=0.2 tau_ea=0.3 td3.gamma=0.999 cem.damp_init=1e-4.
         progress: show a progress bar.
+        devices: split the seeds over this many devices (the first K JAX sees; with several hosts, of all hosts),
+            each device running whole seeds; default: as many devices as split the seeds evenly (at most all).
+            An explicit K must divide the number of seeds.
     """
     from jerl import presets
     from jerl.config import replace_hparams
@@ -61,7 +65,8 @@ def train(
         overrides = _parse_overrides(hp)
         hparams = [replace_hparams(h, overrides) for h in hparams]
         _, summary = run_train(config, hparams, seeds or saved_seeds, out_dir=resume, progress=progress,
-                               checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints, resume=True)
+                               checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints, resume=True,
+                               devices=devices)
         _print_summary(summary, resume)
         return summary
 
@@ -80,7 +85,7 @@ def train(
     hparams = replace_hparams(hparams, _parse_overrides(hp))
     out = out or os.path.join("runs", f"{algo}-{env}-{time.strftime('%Y%m%d-%H%M%S')}")
     _, summary = run_train(config, hparams, seeds or (0,), out_dir=out, progress=progress,
-                           checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints)
+                           checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints, devices=devices)
     _print_summary(summary, out)
     return summary
 

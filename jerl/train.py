@@ -14,6 +14,7 @@ import numpy as np
 
 from jerl.algorithm import ERL, State
 from jerl.config import Config, HParams, validate
+from jerl.distributed import abstract_runs, check_divisible, mesh_for, run_shardings, shard_runs, to_host
 from jerl.logger import RunLogger, flat_row
 
 LOSSES = ("critic_loss", "actor_loss", "pevfa_loss")
@@ -74,9 +75,14 @@ def _check_same_run(saved: dict, now: dict) -> None:
 
 def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[int], out_dir: str | None = None,
           progress: bool | None = True, final_episodes: int = 10, checkpoint_every: int = 10,
-          keep_checkpoints: int = 3, resume: bool = False):
+          keep_checkpoints: int = 3, resume: bool = False, devices: int | None = None):
     """Run ``len(seeds)`` runs side by side in one program. ``hparams`` is one HParams for every run or one per
     seed (a sweep). ``progress``: True a progress bar, False a line per chunk, None silence.
+
+    ``devices``: the runs are split over a mesh of this many devices (the first K of ``jax.devices()``, which
+    spans every host after ``jax.distributed.initialize``), each device stepping whole runs; None: every device.
+    The run count must be a multiple of it (no silent padding). A run's results do not depend on it beyond float
+    rounding: bit for bit until its first gradient step, a few ulps after (which training then amplifies).
 
     With ``out_dir``, the whole state is checkpointed every ``checkpoint_every`` chunks (0: only at the end) and
     at the end, keeping the last ``keep_checkpoints``; ``resume=True`` continues the run saved there exactly
@@ -92,12 +98,16 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
         raise ValueError(f"checkpoint_every = {checkpoint_every} is not allowed: checkpoint_every must be >= 0")
     if resume and out_dir is None:
         raise ValueError("resume needs out_dir, the folder of the run to continue")
+    mesh = mesh_for(devices, len(seeds))
+    check_divisible(len(seeds), mesh)
+    main_process = jax.process_index() == 0
     algo, init, run_chunk = make_train(config)
     for hp in hps:
         validate(config, hp, algo.env.spec.episode_length)
     record = run_record(config, hps, seeds)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    hp_batch = stack_hparams(hps)
+    keys = shard_runs(jnp.stack([jax.random.PRNGKey(s) for s in seeds]), mesh)
+    hp_batch = shard_runs(stack_hparams(hps), mesh)
+    abstract = abstract_runs(jax.eval_shape(init, keys, hp_batch), mesh)
 
     ckpt = None
     chunks_done, rows_done = 0, 0
@@ -110,23 +120,28 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
         elif os.path.isdir(ckpt_dir) and os.listdir(ckpt_dir):
             raise ValueError(f"out_dir {out_dir} already holds a run with checkpoints: resume it or pick another")
         ckpt = Checkpointer(ckpt_dir, keep_checkpoints)
-    logger = RunLogger(out_dir)
+    logger = RunLogger(out_dir if main_process else None)    # every process holds every row: one writes them
     if resume and ckpt.latest_step() is not None:
-        state, meta = ckpt.restore(jax.eval_shape(init, keys, hp_batch))
+        state, meta = ckpt.restore(abstract)
         chunks_done, rows_done = meta["chunks"], meta["rows"]
         logger.truncate_rows(rows_done)
     else:
         logger.truncate_rows(0)
-        logger.write_config({**record, "jax": jax.__version__, "device": str(jax.devices()[0].device_kind)})
-        state = init(keys, hp_batch)
+        logger.write_config({**record, "jax": jax.__version__, "device": str(jax.devices()[0].device_kind),
+                             "devices": int(mesh.devices.size), "processes": jax.process_count()})
+        # Built in place on its devices: initialised on one device and moved, a whole sweep's replay buffers
+        # would have to fit on that one device first.
+        state = jax.jit(init, out_shardings=run_shardings(abstract, mesh))(keys, hp_batch)
+    if not main_process:
+        progress = None
 
     bar = None
     if progress is True:
         from tqdm import tqdm
         bar = tqdm(total=config.frames, unit="frame", unit_scale=True, dynamic_ncols=True)
     start = time.perf_counter()
-    compile_s = None
-    done_frames = int(min(np.asarray(state.frames).min(), config.frames))
+    compile_s, first_chunk_frames = None, None
+    done_frames = int(min(to_host(state.frames).min(), config.frames))
     if bar is not None:
         bar.update(done_frames)
     last = {}
@@ -134,7 +149,7 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
         while done_frames < config.frames:
             t0 = time.perf_counter()
             state, metrics = run_chunk(state)
-            metrics = jax.device_get(metrics)
+            metrics = to_host(metrics)
             if compile_s is None:
                 compile_s = time.perf_counter() - t0
             rows, problem = _rows(metrics, seeds)
@@ -146,6 +161,8 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
             for row in rows:
                 last[row["run"]] = row
             frames = np.asarray(metrics["frames"][:, -1])
+            if first_chunk_frames is None:
+                first_chunk_frames = int(frames.sum())
             new_done = int(min(frames.min(), config.frames))
             if ckpt is not None and checkpoint_every and chunks_done % checkpoint_every == 0:
                 ckpt.save(chunks_done, state, {"chunks": chunks_done, "rows": rows_done})
@@ -165,14 +182,18 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
     wall = time.perf_counter() - start
     if ckpt is not None and ckpt.latest_step() != chunks_done:
         ckpt.save(chunks_done, state, {"chunks": chunks_done, "rows": rows_done})
-    final = jax.device_get(jax.jit(jax.vmap(lambda s, k: algo.evaluate(s, k, final_episodes)))(
+    final = to_host(jax.jit(jax.vmap(lambda s, k: algo.evaluate(s, k, final_episodes)))(
         state, jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(keys)))
-    frames = np.asarray(jax.device_get(state.frames))
+    frames = np.asarray(to_host(state.frames))
     summary = {
         "algo": config.algo, "env": config.env, "seeds": seeds,
-        "frames": frames.tolist(), "generations": np.asarray(jax.device_get(state.generation)).tolist(),
-        "wall_s": wall, "first_chunk_s_incl_compile": compile_s,
+        "frames": frames.tolist(), "generations": np.asarray(to_host(state.generation)).tolist(),
+        "devices": int(mesh.devices.size), "wall_s": wall, "first_chunk_s_incl_compile": compile_s,
         "frames_per_s": float(frames.sum() / wall) if wall > 0 else float("nan"),
+        # Without the first chunk, which holds the compile: the figure that scales with devices.
+        "frames_per_s_after_first_chunk": (float((frames.sum() - first_chunk_frames) / (wall - compile_s))
+                                           if first_chunk_frames is not None and frames.sum() > first_chunk_frames
+                                           else float("nan")),
         **{k: np.asarray(v).tolist() for k, v in final.items()},
         **{f"{k}_mean": _nanmean(np.asarray(v).reshape(-1)) for k, v in final.items()},
         **{f"{k}_std": _nanstd(np.asarray(v).reshape(-1)) for k, v in final.items()},

@@ -1,0 +1,95 @@
+"""Scaling harness: whole runs' frames/s (``jerl.train.train``, progress off) against the number of devices the
+runs are split over, with the same number of runs on every device (weak scaling: 1 device runs R runs, 8 devices
+8R). Prints a table and writes JSON.
+
+    python benchmarks/scaling.py --env ant --runs-per-device 4 --out benchmarks/results/scaling.json
+    XLA_FLAGS=--xla_force_host_platform_device_count=8 JAX_PLATFORMS=cpu python benchmarks/scaling.py --quick
+
+Each device count is its own program and is compiled in its run's first chunk, so the figure that scales is the
+frames/s after the first chunk (``frames/s``, which needs a run of several chunks); ``with compile`` is the
+whole run's. On a CPU with fake devices every "device" shares the same cores, so ``--quick`` there checks that the
+harness works, not how jerl scales.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+
+import jax
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from jerl import presets  # noqa: E402
+from jerl.train import train  # noqa: E402
+
+
+def measure(algo, env, n_devices, runs_per_device, frames, overrides):
+    config, hp = presets.make(algo, env, frames=frames, **overrides)
+    n_runs = n_devices * runs_per_device
+    _, s = train(config, hp, list(range(n_runs)), out_dir=None, progress=None, devices=n_devices)
+    return {"devices": n_devices, "runs": n_runs, "frames_per_run": frames,
+            "frames_per_s": s["frames_per_s_after_first_chunk"],
+            "frames_per_s_per_device": s["frames_per_s_after_first_chunk"] / n_devices,
+            "frames_per_s_incl_compile": s["frames_per_s"], "wall_s": s["wall_s"],
+            "first_chunk_s_incl_compile": s["first_chunk_s_incl_compile"], "generations": s["generations"]}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="ant")
+    p.add_argument("--algo", default="evorainbow")
+    p.add_argument("--backend", default=None)
+    p.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4, 8],
+                   help="device counts to measure; those above what JAX sees are skipped")
+    p.add_argument("--runs-per-device", type=int, default=4)
+    p.add_argument("--frames", type=int, default=30_000, help="frames per run")
+    p.add_argument("--gens-per-chunk", type=int, default=None)
+    p.add_argument("--quick", action="store_true", help="a tiny task for a smoke test on a CPU")
+    p.add_argument("--out", default=None)
+    a = p.parse_args()
+    if a.quick:
+        a.env, a.runs_per_device, a.frames, a.gens_per_chunk = "point", 1, 1000, 2
+    overrides = {}
+    if a.backend:
+        overrides["env_options"] = (("backend", a.backend),)
+    if a.gens_per_chunk:
+        overrides["gens_per_chunk"] = a.gens_per_chunk
+    if a.quick:
+        overrides["num_test_episodes"] = 2
+
+    available = len(jax.devices())
+    counts = [n for n in a.devices if 1 <= n <= available]
+    skipped = [n for n in a.devices if n not in counts]
+    device = jax.devices()[0]
+    result = {"device": device.device_kind, "platform": device.platform, "devices_available": available,
+              "processes": jax.process_count(), "jax": jax.__version__, "python": platform.python_version(),
+              "cpu_count": os.cpu_count(), "env": a.env, "algo": a.algo, "backend": a.backend,
+              "runs_per_device": a.runs_per_device, "frames_per_run": a.frames, "skipped_device_counts": skipped,
+              "rows": []}
+    print(f"device: {device.device_kind} ({device.platform}) x{available}, jax {jax.__version__}; "
+          f"{a.algo} on {a.env}, {a.runs_per_device} run(s) per device, {a.frames} frames each"
+          + (f"; skipped {skipped} (not that many devices)" if skipped else ""), flush=True)
+    print(f"{'devices':>7} {'runs':>5} {'frames/s':>12} {'per device':>11} {'speed-up':>9} {'efficiency':>10} "
+          f"{'with compile':>12} {'1st chunk s':>11}", flush=True)
+    for n in counts:
+        row = measure(a.algo, a.env, n, a.runs_per_device, a.frames, overrides)
+        base = result["rows"][0] if result["rows"] else row
+        row["speedup"] = row["frames_per_s"] / base["frames_per_s"]
+        row["efficiency"] = row["speedup"] * base["devices"] / n
+        result["rows"].append(row)
+        print(f"{n:>7} {row['runs']:>5} {row['frames_per_s']:>12,.0f} {row['frames_per_s_per_device']:>11,.0f} "
+              f"{row['speedup']:>8.2f}x {row['efficiency']:>10.0%} {row['frames_per_s_incl_compile']:>12,.0f} "
+              f"{row['first_chunk_s_incl_compile']:>11.1f}", flush=True)
+        if a.out:
+            os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
+            with open(a.out, "w") as f:
+                json.dump(result, f, indent=2)
+    if a.out:
+        print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
