@@ -4,9 +4,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jerl.population import blend
+
 
 def genetic_soft_update(rl, rl_target, elite, tau, apply):
     """theta_RL <- tau * theta_elite + (1 - tau) * theta_RL, on the actor and its target, when ``apply``."""
-    def blend(x, e):
-        return jnp.where(apply, tau * e + (1.0 - tau) * x, x)
-    return jax.tree.map(blend, rl, elite), jax.tree.map(blend, rl_target, elite)
+    def toward_elite(x):
+        return jax.tree.map(lambda new, old: jnp.where(apply, new, old), blend(elite, x, tau), x)
+    return toward_elite(rl), toward_elite(rl_target)

@@ -15,6 +15,7 @@ from flax import struct
 
 from jerl.learners.td3 import losses
 from jerl.networks import PeVFA, TwinQ
+from jerl.population import blend
 from jerl.replay import ReplayState, replay_sample
 
 
@@ -60,10 +61,6 @@ def _adam_step(params, grads, opt_state, lr, max_norm):
     updates, opt_state = _optimizer(max_norm).update(grads, opt_state, params)
     params = jax.tree.map(lambda p, u: p - lr * u, params, updates)
     return params, opt_state
-
-
-def polyak(target, online, tau):
-    return jax.tree.map(lambda t, o: tau * o + (1.0 - tau) * t, target, online)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,10 +140,10 @@ class TD3:
                                                     hp.max_grad_norm)
             state = state.replace(**new, opt=opt)
             state = state.replace(
-                shared_target=polyak(state.shared_target, state.shared, hp.tau),
-                actor_target=polyak(state.actor_target, state.actor, hp.tau),
-                critic_target=polyak(state.critic_target, state.critic, hp.tau),
-                pevfa_target=polyak(state.pevfa_target, state.pevfa, hp.tau),
+                shared_target=blend(state.shared, state.shared_target, hp.tau),
+                actor_target=blend(state.actor, state.actor_target, hp.tau),
+                critic_target=blend(state.critic, state.critic_target, hp.tau),
+                pevfa_target=blend(state.pevfa, state.pevfa_target, hp.tau),
             )
             return state, a_loss
 
