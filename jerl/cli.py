@@ -26,6 +26,7 @@ def train(
     hp: tuple[str, ...] = (),
     progress: bool = True,
     devices: Optional[int] = None,
+    max_wall_s: Optional[float] = None,
 ) -> dict:
     """Train ALGO on ENV for FRAMES stored frames, all SEEDS side by side in one compiled program.
 
@@ -49,6 +50,9 @@ def train(
         devices: split the seeds over this many devices (the first K JAX sees; with several hosts, of all hosts),
             each device running whole seeds; default: as many devices as split the seeds evenly (at most all).
             An explicit K must divide the number of seeds.
+        max_wall_s: pause (checkpoint and exit cleanly) before a chunk that would end past this many seconds;
+            continue later with --resume OUT. For time-sliced machines; set JAX_COMPILATION_CACHE_DIR so that
+            the next slice does not compile again.
     """
     from jerl import presets
     from jerl.config import replace_hparams
@@ -66,7 +70,7 @@ def train(
         hparams = [replace_hparams(h, overrides) for h in hparams]
         _, summary = run_train(config, hparams, seeds or saved_seeds, out_dir=resume, progress=progress,
                                checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints, resume=True,
-                               devices=devices)
+                               devices=devices, max_wall_s=max_wall_s)
         _print_summary(summary, resume)
         return summary
 
@@ -85,7 +89,8 @@ def train(
     hparams = replace_hparams(hparams, _parse_overrides(hp))
     out = out or os.path.join("runs", f"{algo}-{env}-{time.strftime('%Y%m%d-%H%M%S')}")
     _, summary = run_train(config, hparams, seeds or (0,), out_dir=out, progress=progress,
-                           checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints, devices=devices)
+                           checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints, devices=devices,
+                           max_wall_s=max_wall_s)
     _print_summary(summary, out)
     return summary
 

@@ -115,6 +115,23 @@ def test_same_seed_same_result_and_other_seed_differs():
                               np.asarray(jax.tree.leaves(c.learner.critic)[0]))
 
 
+def test_a_run_paused_by_max_wall_s_resumes_to_the_uninterrupted_result(tmp_path):
+    config, hp = _small()
+    straight, _ = train(config, hp, [5], out_dir=str(tmp_path / "straight"), progress=None)
+    out = str(tmp_path / "sliced")
+    paused, s1 = train(config, hp, [5], out_dir=out, progress=None, max_wall_s=1e-3)   # stops after one chunk
+    assert s1["paused"] and 0 < s1["frames"][0] < config.frames
+    assert not os.path.exists(os.path.join(out, "final.json"))
+    done, s2 = train(config, hp, [5], out_dir=out, progress=None, resume=True)
+    assert "paused" not in s2 and s2["frames"][0] >= config.frames
+    for x, y in zip(jax.tree.leaves(straight), jax.tree.leaves(done)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    with open(os.path.join(out, "metrics.csv")) as f, open(tmp_path / "straight" / "metrics.csv") as g:
+        assert f.read() == g.read()
+    with pytest.raises(ValueError, match="max_wall_s"):
+        train(config, hp, [5], progress=None, max_wall_s=10.0)     # nowhere to keep the paused state
+
+
 def test_nan_guard_stops_with_a_named_quantity_and_keeps_the_last_good_checkpoint(tmp_path):
     config, hp = _small()
     config = config.replace(frames=6000)
