@@ -24,7 +24,7 @@ from jerl import population
 from jerl.architectures import make_architecture
 from jerl.config import Config, HParams, validate
 from jerl.ea.cem import SepCEM
-from jerl.learners.td3 import TD3, TD3State
+from jerl.learners import make_learner
 from jerl.mechanisms.influence import genetic_soft_update
 from jerl.mechanisms.injection import place_rl, worst_slot
 from jerl.mechanisms.surrogate import generation_control, hstep_bootstrap
@@ -36,7 +36,7 @@ from jerl.rollout import rollout
 class State:
     key: jax.Array
     hp: HParams
-    learner: TD3State
+    learner: Any            # the RL learner's state (TD3State, SACState, ...): .shared and .actor at least
     buffer: ReplayState
     ea: Any                 # CEMState, or () without population
     rl_slot: jax.Array      # int32: population slot holding the RL copy this generation, -1 if none
@@ -63,8 +63,7 @@ class ERL:
         if spec.discrete:
             raise ValueError(f"env {config.env!r} has discrete actions; the TD3-based algorithms need continuous ones")
         self.arch = make_architecture(config.architecture, spec.observation_size, spec.action_size, config.hidden)
-        self.learner = TD3(self.arch, tuple(config.critic_hidden), config.batch_size,
-                           use_pevfa=config.use_pevfa)
+        self.learner = make_learner(config, self.arch)
         template = self.arch.init_genome(jax.random.PRNGKey(0))
         flat, self.unravel = population.flatten(template)
         self.genome_size = flat.shape[0]
@@ -84,6 +83,10 @@ class ERL:
 
     def default_hparams(self) -> HParams:
         return HParams()
+
+    def rl_hparams(self, hp: HParams):
+        """The hyperparameter group of this run's learner (``hp.td3``, ``hp.sac``, ...)."""
+        return getattr(hp, self.config.learner)
 
     # ---- init --------------------------------------------------------------------------------------------------
     def init(self, key, hp: HParams) -> State:
@@ -106,6 +109,7 @@ class ERL:
     # ---- one generation ------------------------------------------------------------------------------------------
     def step(self, s: State):
         cfg, hp = self.config, s.hp
+        rl_hp = self.rl_hparams(hp)
         N, E, n_test = self.n_pop, self.n_explore, self.n_test
         T = self.env.spec.episode_length
         key, k_ask, k_coin, k_roll, k_train = jax.random.split(s.key, 5)
@@ -131,8 +135,7 @@ class ERL:
         flat_genomes = jnp.concatenate([g for g, _ in groups])
         limits = jnp.concatenate([jnp.full((g.shape[0],), lim, jnp.int32) for g, lim in groups])
         is_explorer = (jnp.arange(self.batch_size) >= N) & (jnp.arange(self.batch_size) < N + E)
-        traj = rollout(self.env, self._policy(s, flat_genomes, is_explorer, warm), k_roll, limits, T,
-                       hp.td3.gamma)
+        traj = rollout(self.env, self._policy(s, flat_genomes, warm), k_roll, limits, T, rl_hp.gamma)
 
         # 3. Fitness: real returns, or the critic's H-step bootstrap.
         fitness = jnp.zeros((N,))
@@ -141,8 +144,8 @@ class ERL:
             if cfg.surrogate == "critic_hstep":
                 s_h = traj.final_obs[:N]
                 a_h = jax.vmap(self.arch.act, (None, 0, 0))(s.learner.shared, pop_genomes, s_h)
-                q_h, _ = self.learner.critic.apply(s.learner.critic, s_h, a_h)
-                surrogate = hstep_bootstrap(traj.discounted[:N], q_h, traj.ended[:N], hp.td3.gamma, cfg.horizon)
+                q_h = self.learner.q_value(s.learner, s_h, a_h)
+                surrogate = hstep_bootstrap(traj.discounted[:N], q_h, traj.ended[:N], rl_hp.gamma, cfg.horizon)
                 fitness = jnp.where(use_surrogate, surrogate, traj.returns[:N])
             else:
                 fitness = traj.returns[:N]
@@ -163,9 +166,11 @@ class ERL:
             rl_is_elite = elite == s.rl_slot
             if cfg.soft_update:
                 soft = (s.rl_slot >= 0) & jnp.logical_not(rl_is_elite) & (hp.tau_ea > 0)
-                actor, target = genetic_soft_update(learner.actor, learner.actor_target,
-                                                    jax.tree.map(lambda x: x[elite], pop_genomes), hp.tau_ea, soft)
-                learner = learner.replace(actor=actor, actor_target=target)
+                elite_genome = jax.tree.map(lambda x: x[elite], pop_genomes)
+                # The actor and, for learners that keep one (TD3, DQN), its target network.
+                moved = {name: genetic_soft_update(getattr(learner, name), elite_genome, hp.tau_ea, soft)
+                         for name in ("actor", "actor_target") if hasattr(learner, name)}
+                learner = learner.replace(**moved)
 
         # 7. TD3: as many gradient iterations as frames stored this generation.
         can_train = (buffer.size >= cfg.learning_starts) & (rl_frames >= cfg.warmup_frames)
@@ -174,7 +179,7 @@ class ERL:
         if N and self.learner.use_pevfa:
             heads = jnp.concatenate([jax.vmap(self.arch.head)(pop_genomes),
                                      self.arch.head(learner.actor)[None]])
-        learner, losses = self.learner.train(learner, buffer, k_train, n_updates, hp.td3, heads,
+        learner, losses = self.learner.train(learner, buffer, k_train, n_updates, rl_hp, heads,
                                              ea_active=s.generation > 0)
 
         # 8. Inject the RL actor into the worst slot (it appears there next generation).
@@ -191,7 +196,7 @@ class ERL:
             "champion_test_return": (jnp.where(s.has_champion, test_returns[:n_test].mean(), nan)
                                      if N and n_test else nan),
             "rl_test_return": test_returns[-n_test:].mean() if n_test else nan,
-            "params_finite": _all_finite((learner.shared, learner.actor, learner.critic, learner.pevfa, ea)),
+            "params_finite": _all_finite((learner, ea)),
             **losses,
         }
         new = s.replace(key=key, learner=learner, buffer=buffer, ea=ea, rl_slot=rl_slot,
@@ -200,18 +205,24 @@ class ERL:
                         frames=s.frames + new_frames, rl_frames=rl_frames, generation=s.generation + 1)
         return new, metrics
 
-    def _policy(self, s: State, flat_genomes, is_explorer, warm):
+    def _policy(self, s: State, flat_genomes, warm, explorers: bool = True):
+        """Every member plays its genome greedily, except the explorer rows [N, N + E), which play the learner's
+        exploration policy (uniform random during warm-up)."""
         genomes = jax.vmap(self.unravel)(flat_genomes)
         act = jax.vmap(self.arch.act, (None, 0, 0))
         lo, hi = self.env.spec.action_low, self.env.spec.action_high
-        noise_scale = jnp.where(is_explorer, s.hp.td3.expl_noise, 0.0)[:, None]
-        uniform = (is_explorer & warm)[:, None]
+        first, last = (self.n_pop, self.n_pop + self.n_explore) if explorers else (0, 0)
+        rl_hp = self.rl_hparams(s.hp)
 
         def policy(obs, key):
-            k_noise, k_uniform = jax.random.split(key)
+            k_explore, k_uniform = jax.random.split(key)
             a = act(s.learner.shared, genomes, obs)
-            a = jnp.clip(a + noise_scale * jax.random.normal(k_noise, a.shape), lo, hi)
-            return jnp.where(uniform, jax.random.uniform(k_uniform, a.shape, minval=lo, maxval=hi), a)
+            if last > first:
+                e_obs = obs[first:last]
+                e = self.learner.explore(s.learner, e_obs, k_explore, rl_hp)
+                uniform = jax.random.uniform(k_uniform, e.shape, minval=lo, maxval=hi)
+                a = a.at[first:last].set(jnp.clip(jnp.where(warm, uniform, e), lo, hi))
+            return a
         return policy
 
     # ---- evaluation outside the training loop ----------------------------------------------------------------------
@@ -222,9 +233,8 @@ class ERL:
         if self.n_pop:
             flats.append(jnp.tile(s.champion, (episodes, 1)))
         flat = jnp.concatenate(flats)
-        zeros = jnp.zeros(flat.shape[0], bool)
         T = self.env.spec.episode_length
-        traj = rollout(self.env, self._policy(s, flat, zeros, jnp.bool_(False)), key,
+        traj = rollout(self.env, self._policy(s, flat, jnp.bool_(False), explorers=False), key,
                        jnp.full((flat.shape[0],), T, jnp.int32), T)
         out = {"rl_return": traj.returns[:episodes].mean()}
         if self.n_pop:

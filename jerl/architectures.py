@@ -42,8 +42,12 @@ class Shared(_Architecture):
     def features(self, shared, obs):
         return self._torso.apply(shared, obs)
 
+    def genome_features(self, shared, genome, obs):
+        """The features the genome's head reads: here the shared representation's."""
+        return self.features(shared, obs)
+
     def act(self, shared, genome, obs):
-        return jnp.tanh(apply_head(genome, self.features(shared, obs)))
+        return jnp.tanh(apply_head(self.head(genome), self.genome_features(shared, genome, obs)))
 
     def head(self, genome) -> jax.Array:
         """The linear head a PeVFA reads."""
@@ -66,8 +70,12 @@ class Private(_Architecture):
     def features(self, shared, obs):
         raise TypeError("the private architecture has no shared features")
 
+    def genome_features(self, shared, genome, obs):
+        """The features the genome's head reads: here the genome's own torso's."""
+        return self._torso.apply(genome["torso"], obs)
+
     def act(self, shared, genome, obs):
-        return jnp.tanh(apply_head(genome["head"], self._torso.apply(genome["torso"], obs)))
+        return jnp.tanh(apply_head(self.head(genome), self.genome_features(shared, genome, obs)))
 
     def head(self, genome) -> jax.Array:
         return genome["head"]

@@ -12,6 +12,7 @@ from typing import Any
 from flax import struct
 
 from jerl.ea.cem import CEMParams
+from jerl.learners import LEARNERS
 from jerl.learners.td3 import TD3Params
 
 ARCHITECTURES = ("shared", "private")
@@ -26,6 +27,7 @@ class Config:
     env_options: tuple = ()          # ((name, value), ...) passed to envs.make; a tuple keeps Config hashable
     # mechanisms (static)
     algo: str = "evorainbow"         # the preset this config came from (for the record)
+    learner: str = "td3"             # the RL part: td3 (see jerl.learners for the others)
     architecture: str = "shared"
     ea: str = "cem"
     pop_size: int = 5
@@ -75,22 +77,33 @@ class Config:
 
 @struct.dataclass
 class HParams:
-    """Traced numeric hyperparameters of one run (one seed, one point of a sweep)."""
+    """Traced numeric hyperparameters of one run (one seed, one point of a sweep). Each learner and the EA own a
+    group (``td3.gamma``, ``cem.damp_init``); a run reads only its own learner's group."""
     td3: TD3Params = TD3Params()
     cem: CEMParams = CEMParams()
     theta: float = 1.0               # probability of the REAL (full-episode) evaluation in a generation
     tau_ea: float = 0.0              # genetic soft update coefficient (0 = off)
 
+    @classmethod
+    def groups(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls) if f.name not in _SCALARS)
+
     def to_dict(self) -> dict:
-        return {"td3": _floats(self.td3), "cem": _floats(self.cem), "theta": float(self.theta),
-                "tau_ea": float(self.tau_ea)}
+        return {**{g: _floats(getattr(self, g)) for g in self.groups()},
+                **{k: float(getattr(self, k)) for k in _SCALARS}}
 
     @classmethod
     def from_dict(cls, d: dict) -> "HParams":
-        flat = {k: v for k, v in d.items() if k in ("theta", "tau_ea")}
-        for group in ("td3", "cem"):
+        # A group missing from ``d`` (a run saved before that learner existed) keeps its defaults.
+        flat = {k: v for k, v in d.items() if k in _SCALARS}
+        for group in cls.groups():
             flat.update({f"{group}.{k}": v for k, v in d.get(group, {}).items()})
         return replace_hparams(cls(), flat)
+
+
+_SCALARS = ("theta", "tau_ea")
+# Fields that are probabilities or rates, in any group.
+_UNIT_INTERVAL = ("theta", "tau_ea", "tau", "gamma", "damp_decay")
 
 
 def _floats(dc) -> dict:
@@ -99,20 +112,22 @@ def _floats(dc) -> dict:
 
 def replace_hparams(hp: HParams, overrides: dict[str, Any]) -> HParams:
     """Apply ``{"theta": 0.2, "td3.gamma": 0.999, "cem.damp_init": 1e-4}``-style overrides, naming bad keys."""
+    groups = HParams.groups()
+    allowed = ", ".join([*_SCALARS, *(f"{g}.<field>" for g in groups)])
     for key, value in overrides.items():
         group, _, name = key.rpartition(".")
         if group == "":
-            if name not in ("theta", "tau_ea"):
-                raise ValueError(f"unknown hyperparameter {key!r}: use theta, tau_ea, td3.<field> or cem.<field>")
+            if name not in _SCALARS:
+                raise ValueError(f"unknown hyperparameter {key!r}: use {allowed}")
             hp = hp.replace(**{name: value})
-        elif group in ("td3", "cem"):
+        elif group in groups:
             sub = getattr(hp, group)
             names = [f.name for f in dataclasses.fields(sub)]
             if name not in names:
                 raise ValueError(f"unknown hyperparameter {key!r}: {group} has {', '.join(names)}")
             hp = hp.replace(**{group: sub.replace(**{name: value})})
         else:
-            raise ValueError(f"unknown hyperparameter group in {key!r}: use td3.<field> or cem.<field>")
+            raise ValueError(f"unknown hyperparameter group in {key!r}: use {allowed}")
     return hp
 
 
@@ -126,6 +141,7 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
         return isinstance(v, int) and not isinstance(v, bool)
 
     need(isinstance(config.env, str), "env", config.env, "a task name (a string)")
+    need(config.learner in LEARNERS, "learner", config.learner, f"one of {LEARNERS}")
     need(config.architecture in ARCHITECTURES, "architecture", config.architecture, f"one of {ARCHITECTURES}")
     need(config.ea in EAS, "ea", config.ea, f"one of {EAS}")
     need(config.surrogate in SURROGATES, "surrogate", config.surrogate, f"one of {SURROGATES}")
@@ -171,15 +187,14 @@ def validate_hparams(hp: HParams) -> None:
             raise ValueError(f"hparam {name} = {v!r} is not allowed: {name} must be a number") from None
         return v
 
-    unit = {"theta": hp.theta, "tau_ea": hp.tau_ea, "td3.tau": hp.td3.tau, "td3.gamma": hp.td3.gamma,
-            "cem.damp_decay": hp.cem.damp_decay}
-    for name, v in unit.items():
+    values = {k: getattr(hp, k) for k in _SCALARS}
+    for g in HParams.groups():
+        sub = getattr(hp, g)
+        values.update({f"{g}.{f.name}": getattr(sub, f.name) for f in dataclasses.fields(sub)})
+    for name, v in values.items():
         v = number(name, v)
-        if not 0.0 <= v <= 1.0:
-            raise ValueError(f"hparam {name} = {v!r} is not allowed: {name} must be a number in [0, 1]")
-    rest = {**{f"td3.{f.name}": getattr(hp.td3, f.name) for f in dataclasses.fields(hp.td3)},
-            **{f"cem.{f.name}": getattr(hp.cem, f.name) for f in dataclasses.fields(hp.cem)}}
-    for name, v in rest.items():
-        v = number(name, v)
-        if not (math.isfinite(v) and v >= 0):
+        if name.rpartition(".")[2] in _UNIT_INTERVAL:
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"hparam {name} = {v!r} is not allowed: {name} must be a number in [0, 1]")
+        elif not (math.isfinite(v) and v >= 0):
             raise ValueError(f"hparam {name} = {v!r} is not allowed: {name} must be a finite number >= 0")

@@ -17,7 +17,6 @@ from jerl.config import Config, HParams, validate
 from jerl.distributed import abstract_runs, check_divisible, mesh_for, run_shardings, shard_runs, to_host
 from jerl.logger import RunLogger, flat_row
 
-LOSSES = ("critic_loss", "actor_loss", "pevfa_loss")
 
 
 class NonFiniteError(FloatingPointError):
@@ -262,7 +261,7 @@ def _rows(metrics: dict, seeds: list[int]) -> tuple[list[dict], str | None]:
         for r in range(runs):
             if not metrics["active"][r, g]:
                 continue
-            bad = [k for k in LOSSES if k in metrics and not np.isfinite(metrics[k][r, g])]
+            bad = [k for k in metrics if k.endswith("_loss") and not np.isfinite(metrics[k][r, g])]
             if not metrics["params_finite"][r, g]:
                 bad.append("parameters")
             if bad:

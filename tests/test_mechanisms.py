@@ -168,7 +168,7 @@ def test_generation_control_extremes_and_determinism():
 # ---- genetic soft update ---------------------------------------------------------------------------------------
 def test_genetic_soft_update_arrays():
     rl, target, elite = jnp.array([1.0, 2.0]), jnp.array([0.0, 10.0]), jnp.array([11.0, -8.0])
-    new_rl, new_target = genetic_soft_update(rl, target, elite, 0.3, True)
+    new_rl, new_target = genetic_soft_update(rl, elite, 0.3, True), genetic_soft_update(target, elite, 0.3, True)
     np.testing.assert_allclose(new_rl, [0.3 * 11 + 0.7 * 1, 0.3 * -8 + 0.7 * 2], rtol=1e-6)   # [4.0, -1.0]
     np.testing.assert_allclose(new_target, [3.3, 4.6], rtol=1e-6)
 
@@ -178,7 +178,8 @@ def test_genetic_soft_update_pytree_and_off_is_bit_exact():
     tree = lambda a, b, c: {"head": jax.random.normal(a, (3, 2)), "torso": {"w": jax.random.normal(b, (2, 3)),
                                                                               "ln": jax.random.normal(c, (3,))}}
     rl, target, elite = tree(*k[:3]), tree(*k[1:4]), tree(*k[3:6])
-    step = jax.jit(genetic_soft_update)
+    gsu = jax.jit(genetic_soft_update)
+    step = lambda rl, target, elite, tau, apply: (gsu(rl, elite, tau, apply), gsu(target, elite, tau, apply))
     new_rl, new_target = step(rl, target, elite, 0.3, jnp.bool_(True))
     for got, base in ((new_rl, rl), (new_target, target)):
         assert jax.tree.structure(got) == jax.tree.structure(base)

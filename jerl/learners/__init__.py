@@ -1,1 +1,19 @@
-"""Gradient learners (the "RL" half of ERL). Each is init / train over explicit state."""
+"""Gradient learners (the "RL" half of ERL). Each is init / train over explicit state, and offers the ERL step
+what it needs from an RL agent:
+
+    init(key) -> state                 state.shared, state.actor (a genome in the architecture's format)
+    train(state, buffer, key, n, hp, heads, ea_active) -> (state, mean losses)   n: a traced update count
+    explore(state, obs, key, hp) -> actions     the exploration policy of the RL actor
+    q_value(state, obs, action) -> [B]          the critic the fitness surrogate bootstraps with
+
+Learners are imported lazily so that a run pays only for its own."""
+from __future__ import annotations
+
+LEARNERS = ("td3",)
+
+
+def make_learner(config, arch):
+    if config.learner == "td3":
+        from jerl.learners.td3 import TD3
+        return TD3(arch, tuple(config.critic_hidden), config.batch_size, use_pevfa=config.use_pevfa)
+    raise ValueError(f"config.learner = {config.learner!r} is not allowed: learner must be one of {LEARNERS}")

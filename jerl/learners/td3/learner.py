@@ -10,9 +10,9 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import optax
 from flax import struct
 
+from jerl.learners.optim import _adam_step, _optimizer
 from jerl.learners.td3 import losses
 from jerl.networks import PeVFA, TwinQ
 from jerl.population import blend
@@ -50,19 +50,6 @@ class TD3State:
     updates: jax.Array
 
 
-def _optimizer(max_norm=1.0):
-    # lr is applied outside so that it can be a traced hyperparameter; clipping norm likewise is rebuilt per call.
-    # optax.flatten runs Adam on one concatenated vector: a few kernels per step instead of a few per leaf, which
-    # is what a small-network update on a GPU is limited by.
-    return optax.flatten(optax.chain(optax.clip_by_global_norm(max_norm), optax.scale_by_adam(eps=1e-8)))
-
-
-def _adam_step(params, grads, opt_state, lr, max_norm):
-    updates, opt_state = _optimizer(max_norm).update(grads, opt_state, params)
-    params = jax.tree.map(lambda p, u: p - lr * u, params, updates)
-    return params, opt_state
-
-
 @dataclasses.dataclass(frozen=True)
 class TD3:
     arch: Any                       # jerl.architectures.Shared | Private
@@ -98,6 +85,15 @@ class TD3:
 
     def act(self, state: TD3State, obs):
         return self.arch.act(state.shared, state.actor, obs)
+
+    def explore(self, state: TD3State, obs, key, hp: TD3Params):
+        """The actor plus Gaussian noise (the caller clips to the action box)."""
+        a = self.act(state, obs)
+        return a + hp.expl_noise * jax.random.normal(key, a.shape)
+
+    def q_value(self, state: TD3State, obs, action):
+        q1, _ = self.critic.apply(state.critic, obs, action)
+        return q1
 
     # ---- one gradient iteration ------------------------------------------------------------------------------
     def update(self, state: TD3State, batch, key, policy_step: bool, hp: TD3Params, heads, ea_active):
