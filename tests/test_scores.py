@@ -1,0 +1,78 @@
+"""Scores on hand-computed numbers: step curves on a grid, final and area, normalisation, bootstrap bands."""
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from jerl import scores
+
+
+def test_on_grid_holds_the_last_measurement_and_is_missing_before_the_first():
+    got = scores.on_grid([10, 20, 40], [1.0, 2.0, 3.0], np.array([0, 10, 15, 20, 39, 40, 50]))
+    np.testing.assert_array_equal(got, [np.nan, 1, 1, 2, 2, 3, np.nan])     # nothing is known past frame 40
+    # an unmeasured generation (NaN) does not erase the previous measurement
+    got = scores.on_grid([10, 20, 30], [1.0, np.nan, 3.0], np.array([25, 30]))
+    np.testing.assert_array_equal(got, [1, 3])
+
+
+def test_final_and_area_by_hand():
+    final, auc = scores.final_and_auc(np.array([0.0, 2.0, 2.0]), np.array([0.0, 1.0, 2.0]))
+    assert final == 2.0 and auc == pytest.approx((1.0 + 2.0) / 2.0)      # trapezoids 1 and 2 over a span of 2
+    final, auc = scores.final_and_auc(np.array([np.nan, 2.0, 4.0]), np.array([0.0, 1.0, 2.0]))
+    assert final == 4.0 and auc == pytest.approx(3.0)                    # missing start is not a zero
+    final, auc = scores.final_and_auc(np.array([1.0, 2.0, np.nan]), np.array([0.0, 1.0, 2.0]))
+    assert np.isnan(final) and np.isnan(auc)                             # the run never reached the end
+
+
+def test_normalise_by_the_best_algorithm():
+    assert scores.normalise({"a": 2.0, "b": 4.0, "c": float("nan")}) == pytest.approx(
+        {"a": 0.5, "b": 1.0, "c": float("nan")}, nan_ok=True)
+    assert all(np.isnan(v) for v in scores.normalise({"a": -3.0, "b": -1.0}).values())
+
+
+def test_score_column_best_takes_the_better_policy():
+    cols = {"rl_test_return": np.array([1.0, 5.0, 2.0]), "champion_test_return": np.array([np.nan, 3.0, 4.0])}
+    np.testing.assert_array_equal(scores.score_column(cols, "best"), [1, 5, 4])
+    np.testing.assert_array_equal(scores.score_column(cols, "rl"), [1, 5, 2])
+    with pytest.raises(ValueError, match="metric must be one of"):
+        scores.score_column(cols, "median")
+
+
+def test_confidence_band_matches_the_normal_approximation_for_many_seeds():
+    rng = np.random.default_rng(1)
+    c = rng.normal(10.0, 2.0, size=(400, 3))
+    mean, lo, hi = scores.confidence_band(c)
+    np.testing.assert_allclose(mean, c.mean(0))
+    half = 1.96 * c.std(0, ddof=1) / np.sqrt(400)
+    np.testing.assert_allclose((hi - lo) / 2, half, rtol=0.15)
+    assert np.all(lo < mean) and np.all(mean < hi)
+    same = np.tile([[1.0, 2.0]], (5, 1))
+    _, lo, hi = scores.confidence_band(same)
+    np.testing.assert_array_equal(lo, hi)
+
+
+def _write(path, seeds_rows):
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, ["run", "seed", "frames", "rl_test_return", "champion_test_return"])
+        w.writeheader()
+        for r in seeds_rows:
+            w.writerow(r)
+
+
+def test_summarise_two_algorithms_from_metrics_files(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    # a: both seeds reach 10 at 50 frames and hold it; b: half as good
+    rows = lambda scale: [{"run": s, "seed": s, "frames": f, "rl_test_return": scale * v,
+                           "champion_test_return": "nan"}
+                          for f, v in ((0, 0.0), (50, 10.0), (100, 10.0)) for s in (0, 1)]
+    _write(a / "metrics.csv", rows(1.0))
+    _write(b / "metrics.csv", rows(0.5))
+    out = scores.summarise({"a": str(a), "b": str(b)}, frames=100, points=3)
+    assert out["a"]["final"] == 10.0 and out["b"]["final"] == 5.0
+    assert out["a"]["auc"] == pytest.approx((5 * 50 + 10 * 50) / 100)     # grid 0, 50, 100
+    assert out["b"]["auc_normalised"] == pytest.approx(0.5) and out["a"]["final_normalised"] == 1.0
+    assert out["a"]["seeds"] == 2
+    assert "| a |" in scores.format_table([("t", k, v) for k, v in out.items()])
