@@ -46,7 +46,8 @@ NAMES = envs.names()
 
 
 def test_registry_lists_all_tasks():
-    assert set(NAMES) == {"ant", "halfcheetah", "hopper", "humanoid", "walker2d", "swimmer", "pendulum", "point"}
+    assert set(NAMES) == {"ant", "halfcheetah", "hopper", "humanoid", "walker2d", "swimmer", "pendulum", "point",
+                          "trap-maze", "wall-task", "large-maze"}
 
 
 @pytest.mark.parametrize("name", NAMES)
