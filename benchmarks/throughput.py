@@ -81,7 +81,7 @@ def td3_updates(env_name, algo, seeds_list, n_updates, config_overrides):
             heads = None
             if erl.learner.use_pevfa:
                 heads = jnp.stack([erl.arch.head(s.learner.actor)] * (config.pop_size + 1))
-            learner, _ = erl.learner.train(s.learner, s.buffer, key, n_updates, s.hp.td3, heads, True)
+            learner, _ = erl.learner.train(s.learner, s.buffer, key, n_updates, erl.rl_hparams(s.hp), heads, True)
             return learner.critic
         f = jax.jit(jax.vmap(train_n))
         jax.block_until_ready(f(states, keys))

@@ -91,7 +91,7 @@ class ERL:
     # ---- init --------------------------------------------------------------------------------------------------
     def init(self, key, hp: HParams) -> State:
         k_learner, k_mean, k_run = jax.random.split(key, 3)
-        learner = self.learner.init(k_learner)
+        learner = self.learner.init(k_learner, self.rl_hparams(hp))
         obs = jnp.zeros(self.env.spec.observation_shape)
         example = {"obs": obs, "action": jnp.zeros((self.env.spec.action_size,)), "reward": jnp.zeros(()),
                    "next_obs": obs, "terminated": jnp.zeros((), bool)}
@@ -176,7 +176,7 @@ class ERL:
         can_train = (buffer.size >= cfg.learning_starts) & (rl_frames >= cfg.warmup_frames)
         n_updates = jnp.where(can_train, new_frames, 0)
         heads = None
-        if N and self.learner.use_pevfa:
+        if N and cfg.use_pevfa:
             heads = jnp.concatenate([jax.vmap(self.arch.head)(pop_genomes),
                                      self.arch.head(learner.actor)[None]])
         learner, losses = self.learner.train(learner, buffer, k_train, n_updates, rl_hp, heads,

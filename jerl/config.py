@@ -13,6 +13,7 @@ from flax import struct
 
 from jerl.ea.cem import CEMParams
 from jerl.learners import LEARNERS
+from jerl.learners.sac.learner import SACParams
 from jerl.learners.td3 import TD3Params
 
 ARCHITECTURES = ("shared", "private")
@@ -27,7 +28,7 @@ class Config:
     env_options: tuple = ()          # ((name, value), ...) passed to envs.make; a tuple keeps Config hashable
     # mechanisms (static)
     algo: str = "evorainbow"         # the preset this config came from (for the record)
-    learner: str = "td3"             # the RL part: td3 (see jerl.learners for the others)
+    learner: str = "td3"             # the RL part: td3 or sac (jerl.learners)
     architecture: str = "shared"
     ea: str = "cem"
     pop_size: int = 5
@@ -80,6 +81,7 @@ class HParams:
     """Traced numeric hyperparameters of one run (one seed, one point of a sweep). Each learner and the EA own a
     group (``td3.gamma``, ``cem.damp_init``); a run reads only its own learner's group."""
     td3: TD3Params = TD3Params()
+    sac: SACParams = SACParams()
     cem: CEMParams = CEMParams()
     theta: float = 1.0               # probability of the REAL (full-episode) evaluation in a generation
     tau_ea: float = 0.0              # genetic soft update coefficient (0 = off)
@@ -104,6 +106,7 @@ class HParams:
 _SCALARS = ("theta", "tau_ea")
 # Fields that are probabilities or rates, in any group.
 _UNIT_INTERVAL = ("theta", "tau_ea", "tau", "gamma", "damp_decay")
+_POSITIVE = ("init_alpha",)          # a temperature starts at log(init_alpha)
 
 
 def _floats(dc) -> dict:
@@ -167,6 +170,8 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
     else:
         need(config.pop_size == 0, "pop_size", config.pop_size, "0 when ea='none' (no population)")
     if config.use_pevfa:
+        need(config.learner == "td3", "use_pevfa", config.use_pevfa,
+             f"False with learner={config.learner!r} (jerl's PeVFA and representation loss are TD3's)")
         need(config.architecture == "shared", "use_pevfa", config.use_pevfa,
              "False unless architecture='shared' (a PeVFA reads linear heads)")
     if config.surrogate != "none":
@@ -196,5 +201,7 @@ def validate_hparams(hp: HParams) -> None:
         if name.rpartition(".")[2] in _UNIT_INTERVAL:
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"hparam {name} = {v!r} is not allowed: {name} must be a number in [0, 1]")
+        elif name.rpartition(".")[2] in _POSITIVE and not (math.isfinite(v) and v > 0):
+            raise ValueError(f"hparam {name} = {v!r} is not allowed: {name} must be a finite number > 0")
         elif not (math.isfinite(v) and v >= 0):
             raise ValueError(f"hparam {name} = {v!r} is not allowed: {name} must be a finite number >= 0")

@@ -13,6 +13,10 @@ EVORAINBOW_TASKS = {
     "swimmer": (0.4, 1e-3, 0.3),
     "walker2d": (0.6, 1e-1, 0.1),
     "humanoid": (0.8, 1e-2, 0.1),
+    # Table 8 (the point mazes never use the surrogate: p = 1)
+    "trap-maze": (1.0, 1e-5, 0.6),
+    "wall-task": (1.0, 1e-3, 1.0),
+    "large-maze": (1.0, 1e-1, 0.6),
 }
 # task -> (noise magnitude, tau_EA[, gamma]) of EvoRainbow-Exp (theta = 1: never the surrogate)
 EVORAINBOW_EXP_TASKS = {
@@ -20,10 +24,23 @@ EVORAINBOW_EXP_TASKS = {
     "swimmer": (1e-3, 0.1, 0.999),
     "walker2d": (1e-3, 0.1),
     "humanoid": (1e-1, 0.0),
+    # Table 9
+    "trap-maze": (1e-1, 0.0),
+    "wall-task": (1e-2, 0.1),
+    "large-maze": (1e-1, 0.3),
 }
 # Tasks the paper does not cover get the middle of its grids.
 DEFAULT_EVORAINBOW = (0.5, 1e-3, 0.1)
 DEFAULT_EVORAINBOW_EXP = (1e-3, 0.1)
+
+# The exploration tasks: SAC is the RL part (the paper's Section 4), the RL actor is injected every 10 generations
+# (the release's setting for non-standard tasks), networks 256-256 as SAC's usual ones, H = a fifth of the episode.
+MAZE_TASKS = {
+    "trap-maze": dict(horizon=120),
+    "wall-task": dict(horizon=80),
+    "large-maze": dict(horizon=160),
+}
+MAZE_DEFAULTS = dict(learner="sac", inject_every=10, hidden=(256, 256), critic_hidden=(256, 256), batch_size=256)
 
 # Small tasks for quick runs on a CPU: narrower networks and shorter warm-up, same mechanisms.
 SMALL_TASKS = {
@@ -39,10 +56,16 @@ def _td3(env):
                 inject_every=0, use_pevfa=False), {}
 
 
+def _sac(env):
+    return dict(learner="sac", architecture="private", ea="none", pop_size=0, surrogate="none", soft_update=False,
+                inject_every=0, use_pevfa=False), {}
+
+
 def _evorainbow(env):
     theta, damp, tau = EVORAINBOW_TASKS.get(env, DEFAULT_EVORAINBOW)
+    # jerl's PeVFA is TD3's: with SAC (the mazes) the shared architecture runs without it (say so in the docs).
     return (dict(architecture="shared", ea="cem", pop_size=5, surrogate="critic_hstep", soft_update=True,
-                 inject_every=1, use_pevfa=True),
+                 use_pevfa=env not in MAZE_TASKS, **({} if env in MAZE_TASKS else {"inject_every": 1})),
             {"theta": theta, "cem.damp_init": damp, "tau_ea": tau})
 
 
@@ -52,11 +75,12 @@ def _evorainbow_exp(env):
     if gamma:
         hp["td3.gamma"] = gamma[0]
     return (dict(architecture="private", ea="cem", pop_size=5, surrogate="none", soft_update=True,
-                 inject_every=1, use_pevfa=False), hp)
+                 use_pevfa=False, **({} if env in MAZE_TASKS else {"inject_every": 1})), hp)
 
 
 PRESETS = {
     "td3": _td3,
+    "sac": _sac,
     "evorainbow": _evorainbow,
     "evorainbow-exp": _evorainbow_exp,
 }
@@ -71,6 +95,9 @@ def make(algo: str, env: str, **config_overrides) -> tuple[Config, HParams]:
     if algo not in PRESETS:
         raise ValueError(f"unknown algo {algo!r}: algo must be one of {', '.join(names())}")
     fields, hp_overrides = PRESETS[algo](env)
-    fields = {**SMALL_TASKS.get(env, {}), **fields, **config_overrides}
+    family = {**MAZE_DEFAULTS, **MAZE_TASKS[env]} if env in MAZE_TASKS else {}
+    if env in MAZE_TASKS and algo == "td3":
+        family = {k: v for k, v in family.items() if k != "learner"}   # TD3 stays TD3; "sac" is SAC's preset
+    fields = {**SMALL_TASKS.get(env, {}), **family, **fields, **config_overrides}
     config = Config(env=env, algo=algo, **fields)
     return config, replace_hparams(HParams(), hp_overrides)

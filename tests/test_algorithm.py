@@ -485,3 +485,15 @@ def test_evorainbow_exp_learns_point():
     assert before < -40
     assert rl > 0.0 and rl > before + 40
     assert champion > before + 40
+
+
+def test_evorainbow_exp_with_sac_learns_point():
+    # SAC as the RL part (the mazes' learner): the same step, with the learner protocol's SAC behind it.
+    config, hp = presets.make("evorainbow-exp", "point", num_test_episodes=2, learner="sac")
+    compiled = Compiled(config, hp)
+    assert not hasattr(compiled.init(jax.random.PRNGKey(0), hp).learner, "actor_target")
+    before, rl, champion, frames = learn(compiled)
+    print(f"evorainbow-exp + SAC point: initial RL test return {before:.1f} -> RL {rl:.1f}, champion "
+          f"{champion:.1f} (last 5 generations) after {frames} frames")
+    assert before < -40
+    assert rl > before + 40 and champion > before + 40

@@ -1,7 +1,7 @@
 """Gradient learners (the "RL" half of ERL). Each is init / train over explicit state, and offers the ERL step
 what it needs from an RL agent:
 
-    init(key) -> state                 state.shared, state.actor (a genome in the architecture's format)
+    init(key, hp) -> state             state.shared, state.actor (a genome in the architecture's format)
     train(state, buffer, key, n, hp, heads, ea_active) -> (state, mean losses)   n: a traced update count
     explore(state, obs, key, hp) -> actions     the exploration policy of the RL actor
     q_value(state, obs, action) -> [B]          the critic the fitness surrogate bootstraps with
@@ -9,11 +9,14 @@ what it needs from an RL agent:
 Learners are imported lazily so that a run pays only for its own."""
 from __future__ import annotations
 
-LEARNERS = ("td3",)
+LEARNERS = ("td3", "sac")
 
 
 def make_learner(config, arch):
     if config.learner == "td3":
         from jerl.learners.td3 import TD3
         return TD3(arch, tuple(config.critic_hidden), config.batch_size, use_pevfa=config.use_pevfa)
+    if config.learner == "sac":
+        from jerl.learners.sac import SAC
+        return SAC(arch, tuple(config.critic_hidden), config.batch_size)
     raise ValueError(f"config.learner = {config.learner!r} is not allowed: learner must be one of {LEARNERS}")

@@ -71,7 +71,7 @@ class TD3:
     def pevfa(self):
         return PeVFA(tuple(self.critic_hidden), self.pevfa_embed)
 
-    def init(self, key) -> TD3State:
+    def init(self, key, hp: TD3Params | None = None) -> TD3State:
         k_shared, k_actor, k_critic, k_pevfa = jax.random.split(key, 4)
         obs = jnp.zeros((self.arch.obs_size,))
         act = jnp.zeros((self.arch.action_size,))

@@ -1,0 +1,40 @@
+"""Presets carry the paper's per-task settings (Tables 8 and 9) and choose the learner by task family."""
+from __future__ import annotations
+
+import pytest
+
+from jerl import presets
+
+
+@pytest.mark.parametrize("env,theta,damp,tau", [("trap-maze", 1.0, 1e-5, 0.6), ("wall-task", 1.0, 1e-3, 1.0),
+                                                 ("large-maze", 1.0, 1e-1, 0.6), ("ant", 0.2, 1e-4, 0.1)])
+def test_evorainbow_table_8(env, theta, damp, tau):
+    config, hp = presets.make("evorainbow", env)
+    assert float(hp.theta) == theta and float(hp.cem.damp_init) == pytest.approx(damp)
+    assert float(hp.tau_ea) == tau and config.architecture == "shared"
+
+
+@pytest.mark.parametrize("env,damp,tau", [("trap-maze", 1e-1, 0.0), ("wall-task", 1e-2, 0.1),
+                                          ("large-maze", 1e-1, 0.3), ("ant", 1e-3, 0.1)])
+def test_evorainbow_exp_table_9(env, damp, tau):
+    config, hp = presets.make("evorainbow-exp", env)
+    assert float(hp.theta) == 1.0 and float(hp.cem.damp_init) == pytest.approx(damp) and float(hp.tau_ea) == tau
+    assert config.architecture == "private"
+
+
+@pytest.mark.parametrize("algo", ["evorainbow", "evorainbow-exp", "sac"])
+def test_mazes_use_sac_and_inject_every_10(algo):
+    config, _ = presets.make(algo, "trap-maze")
+    assert config.learner == "sac" and not config.use_pevfa
+    assert config.inject_every == (10 if algo != "sac" else 0)
+
+
+def test_locomotion_uses_td3_and_injects_every_generation():
+    config, _ = presets.make("evorainbow", "ant")
+    assert config.learner == "td3" and config.use_pevfa and config.inject_every == 1
+    assert presets.make("td3", "trap-maze")[0].learner == "td3"
+
+
+def test_unknown_algo_names_the_choices():
+    with pytest.raises(ValueError, match="algo must be one of .*evorainbow"):
+        presets.make("rainbow", "ant")
