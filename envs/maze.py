@@ -342,6 +342,18 @@ class PointMaze(Env):
         vel = jnp.where(blocked, 0.0, vel)
         return jnp.concatenate([pos, vel])
 
+    # -- where the agent is, for visitation maps (jerl.algorithm's ``visit_bins``) --
+
+    def position(self, obs):
+        """(x, y) from an observation [..., 4]."""
+        return obs[..., :2]
+
+    @property
+    def position_extent(self) -> tuple[float, float, float, float]:
+        """(x0, x1, y0, y1): the maze's bounding box, cell edges included."""
+        n_rows, n_cols = self.layout.shape
+        return (-0.5, n_cols - 0.5, -0.5, n_rows - 0.5)
+
     # -- protocol --
 
     def _info(self, pos):

@@ -13,6 +13,7 @@ Population and explorer transitions are stored and counted; test episodes are ne
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -45,6 +46,8 @@ class State:
     frames: jax.Array       # int32: stored (counted) frames so far
     rl_frames: jax.Array    # int32: frames of the RL explorers so far
     generation: jax.Array   # int32
+    visits: jax.Array       # int32 [2, x bins, y bins]: steps the population (0) and RL explorers (1) spent in
+                            # each bin since the start ([0] when config.visit_bins = 0)
 
 
 def _all_finite(tree) -> jax.Array:
@@ -71,6 +74,14 @@ class ERL:
         self.n_explore = config.num_envs
         self.n_test = config.num_test_episodes
         self.cem = SepCEM(self.genome_size, self.n_pop) if config.ea == "cem" else None
+        self.visit_grid = None
+        if config.visit_bins:
+            if not hasattr(self.env, "position"):
+                raise ValueError(f"config.visit_bins = {config.visit_bins} is not allowed for env {config.env!r}: "
+                                 "it has no position to count (visit_bins must be 0)")
+            x0, x1, y0, y1 = self.env.position_extent
+            b = config.visit_bins
+            self.visit_grid = (x0, y0, b, int(math.ceil((x1 - x0) * b)), int(math.ceil((y1 - y0) * b)))
         rows = self.env.spec.episode_length * (self.n_pop + self.n_explore)
         if rows > config.buffer_size:
             raise ValueError(f"config.buffer_size = {config.buffer_size} is too small: one generation can store "
@@ -104,7 +115,8 @@ class ERL:
         zero = jnp.zeros((), jnp.int32)
         return State(key=k_run, hp=hp, learner=learner, buffer=buffer, ea=ea, rl_slot=zero - 1,
                      champion=jnp.zeros((self.genome_size,)), has_champion=jnp.zeros((), bool),
-                     frames=zero, rl_frames=zero, generation=zero)
+                     frames=zero, rl_frames=zero, generation=zero,
+                     visits=jnp.zeros((2,) + self.visit_grid[3:] if self.visit_grid else (0,), jnp.int32))
 
     # ---- one generation ------------------------------------------------------------------------------------------
     def step(self, s: State):
@@ -157,6 +169,8 @@ class ERL:
         new_frames = stored.sum().astype(jnp.int32)
         rl_frames = s.rl_frames + (traj.valid & is_explorer[None, :]).sum().astype(jnp.int32)
 
+        visits = self._count_visits(s.visits, traj) if self.visit_grid else s.visits
+
         # 5. EA update, 6. genetic soft update toward the elite (unless the elite is the RL copy itself).
         learner = s.learner
         ea, elite, rl_is_elite, soft = s.ea, jnp.int32(-1), jnp.bool_(False), jnp.bool_(False)
@@ -202,8 +216,19 @@ class ERL:
         new = s.replace(key=key, learner=learner, buffer=buffer, ea=ea, rl_slot=rl_slot,
                         champion=samples[elite] if N else s.champion,
                         has_champion=jnp.logical_not(warm) if N else s.has_champion,
-                        frames=s.frames + new_frames, rl_frames=rl_frames, generation=s.generation + 1)
+                        frames=s.frames + new_frames, rl_frames=rl_frames, generation=s.generation + 1,
+                        visits=visits)
         return new, metrics
+
+    def _count_visits(self, visits, traj):
+        """Add the stored steps of the population and the RL explorers to their visitation histograms."""
+        x0, y0, b, nx, ny = self.visit_grid
+        members = self.n_pop + self.n_explore
+        pos = self.env.position(traj.obs[:, :members])                     # [T, members, 2]
+        ix = jnp.clip(jnp.floor((pos[..., 0] - x0) * b).astype(jnp.int32), 0, nx - 1)
+        iy = jnp.clip(jnp.floor((pos[..., 1] - y0) * b).astype(jnp.int32), 0, ny - 1)
+        who = jnp.broadcast_to((jnp.arange(members) >= self.n_pop).astype(jnp.int32), ix.shape)
+        return visits.at[who, ix, iy].add(traj.valid[:, :members].astype(jnp.int32))
 
     def _policy(self, s: State, flat_genomes, warm, explorers: bool = True):
         """Every member plays its genome greedily, except the explorer rows [N, N + E), which play the learner's

@@ -27,6 +27,7 @@ def train(
     progress: bool = True,
     devices: Optional[int] = None,
     max_wall_s: Optional[float] = None,
+    visit_bins: Optional[int] = None,
 ) -> dict:
     """Train ALGO on ENV for FRAMES stored frames, all SEEDS side by side in one compiled program.
 
@@ -53,6 +54,8 @@ def train(
         max_wall_s: pause (checkpoint and exit cleanly) before a chunk that would end past this many seconds;
             continue later with --resume OUT. For time-sliced machines; set JAX_COMPILATION_CACHE_DIR so that
             the next slice does not compile again.
+        visit_bins: count where the agents went (tasks with a position, e.g. the mazes), this many bins per unit
+            length; the counts are in the final checkpoint (state.visits) and in OUT/visits.npy.
     """
     from jerl import presets
     from jerl.config import replace_hparams
@@ -82,7 +85,8 @@ def train(
     if episode_length is not None:
         env_options["episode_length"] = episode_length
     overrides = {k: v for k, v in dict(frames=frames, pop_size=pop_size, num_envs=num_envs,
-                                       gens_per_chunk=gens_per_chunk).items() if v is not None}
+                                       gens_per_chunk=gens_per_chunk, visit_bins=visit_bins).items()
+                 if v is not None}
     if env_options:
         overrides["env_options"] = tuple(sorted(env_options.items()))
     config, hparams = presets.make(algo, env, **overrides)

@@ -48,6 +48,8 @@ class Config:
     learning_starts: int = 5_000     # replay size before TD3 trains
     frames: int = 1_000_000          # stop at the first generation that reaches this many stored frames
     gens_per_chunk: int = 10         # generations per compiled chunk (logging happens between chunks)
+    visit_bins: int = 0              # > 0: count where the population and RL explorers went, this many bins
+                                     # per unit of length (tasks with a position: the mazes), in state.visits
 
     def replace(self, **kw) -> "Config":
         return dataclasses.replace(self, **kw)
@@ -151,7 +153,8 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
     for name in ("batch_size", "buffer_size", "num_envs", "horizon", "frames", "gens_per_chunk"):
         v = getattr(config, name)
         need(is_int(v) and v >= 1, name, v, "an integer >= 1")
-    for name in ("pop_size", "num_test_episodes", "warmup_frames", "learning_starts", "inject_every"):
+    for name in ("pop_size", "num_test_episodes", "warmup_frames", "learning_starts", "inject_every",
+                 "visit_bins"):
         v = getattr(config, name)
         need(is_int(v) and v >= 0, name, v, "an integer >= 0")
     for name in ("soft_update", "use_pevfa"):

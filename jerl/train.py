@@ -227,6 +227,8 @@ def train(config: Config, hparams: HParams | Sequence[HParams], seeds: Sequence[
         **{f"{k}_std": _nanstd(np.asarray(v).reshape(-1)) for k, v in final.items()},
     }
     logger.write_final(summary)
+    if config.visit_bins and out_dir is not None and main_process:
+        np.save(os.path.join(out_dir, "visits.npy"), np.asarray(to_host(state.visits)))   # [runs, 2, x, y]
     logger.close()
     if ckpt is not None:
         ckpt.close()

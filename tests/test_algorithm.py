@@ -497,3 +497,26 @@ def test_evorainbow_exp_with_sac_learns_point():
           f"{champion:.1f} (last 5 generations) after {frames} frames")
     assert before < -40
     assert rl > before + 40 and champion > before + 40
+
+
+def test_visit_counts_cover_every_stored_step_and_no_wall():
+    import envs as envs_
+    config, hp = presets.make("evorainbow-exp", "trap-maze", frames=1, visit_bins=2, hidden=(8, 8),
+                              critic_hidden=(8, 8), batch_size=16, env_options=(("episode_length", 30),), horizon=5,
+                              warmup_frames=60, learning_starts=30, num_test_episodes=1, buffer_size=2_000)
+    compiled = Compiled(config, hp)
+    s = compiled.init(jax.random.PRNGKey(0), hp)
+    for _ in range(4):       # two warm-up generations (RL only), then the population plays too
+        s, _ = compiled.step(s)
+    visits = np.asarray(s.visits)
+    assert visits.shape == (2, 18, 14)                       # 9 x 7 cells, 2 bins per unit
+    assert visits.sum() == int(s.frames)                     # every stored step, once
+    assert visits[0].sum() == int(s.frames) - int(s.rl_frames) > 0 and visits[1].sum() == int(s.rl_frames)
+    env = envs_.make("trap-maze")
+    xs, ys = np.nonzero(visits.sum(0))
+    centres = np.stack([(xs + 0.5) / 2 - 0.5, (ys + 0.5) / 2 - 0.5], 1)
+    for x, y in centres:                                     # a visited bin's centre is in a free cell
+        r, c = env.layout.cell_of(x, y)
+        assert (r, c) in env.layout.free_cells()
+    with pytest.raises(ValueError, match="visit_bins"):
+        ERL(presets.make("td3", "pendulum", visit_bins=2)[0])

@@ -121,6 +121,17 @@ def visitation_heatmap(positions, layout, path, title: str | None = None, bins_p
     x0, x1, y0, y1 = _extent(maze)
     counts, _, _ = np.histogram2d(pos[:, 0], pos[:, 1], bins=[n_cols * bins_per_cell, n_rows * bins_per_cell],
                                   range=[[x0, x1], [y0, y1]])
+    return counts_heatmap(counts, maze, path, title if title else f"visitation ({len(pos)} positions)",
+                          start=start, goal=goal, dpi=dpi)
+
+
+def counts_heatmap(counts, layout, path, title: str | None = None, start=None, goal=None, dpi: int = 100) -> Path:
+    """The same picture from visit counts already binned, ``[x bins, y bins]`` over the maze's bounding box (as
+    ``np.histogram2d`` and jerl's in-training ``visits`` lay them out)."""
+    _, _, colors, _ = _matplotlib()
+    counts = np.asarray(counts, np.float64)
+    maze, start, goal = _resolve(layout, start, goal)
+    x0, x1, y0, y1 = _extent(maze)
     fig = _figure(maze, width=4.6)
     ax = fig.add_subplot(1, 1, 1)
     norm = colors.LogNorm(vmin=1.0, vmax=max(float(counts.max()), 10.0))
@@ -130,7 +141,7 @@ def visitation_heatmap(positions, layout, path, title: str | None = None, bins_p
     cbar = fig.colorbar(image, ax=ax, fraction=0.046, pad=0.03)
     cbar.set_label("visits (log scale)", fontsize=7)
     cbar.ax.tick_params(labelsize=6)
-    ax.set_title(title if title else f"visitation ({len(pos)} positions)", fontsize=9)
+    ax.set_title(title if title else f"visitation ({int(counts.sum())} steps)", fontsize=9)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

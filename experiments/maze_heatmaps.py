@@ -1,0 +1,70 @@
+"""Where the agents went while they learned, as the paper's Figure 4: per algorithm, a visitation heatmap of the
+population's and of the RL explorer's stored steps over the whole run, summed over seeds.
+
+    python experiments/maze_heatmaps.py --env trap-maze --algos evorainbow-exp evorainbow sac --seeds 0 1 2 \
+        --out experiments/results/heatmaps
+
+Writes OUT/ALGO-ENV/ (the run folder: metrics.csv, final.json, visits.npy [seeds, 2, x bins, y bins]),
+OUT/heatmap-ALGO-ENV-{population,rl}.png and OUT/summary.json (final returns, goal reached).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import envs  # noqa: E402
+from jerl import presets  # noqa: E402
+from jerl.logger import write_json  # noqa: E402
+from jerl.plots.heatmap import counts_heatmap  # noqa: E402
+from jerl.train import train  # noqa: E402
+
+
+def run(env_name, algo, seeds, frames, out, bins=8, **overrides):
+    config, hp = presets.make(algo, env_name, frames=frames, visit_bins=bins, **overrides)
+    run_dir = os.path.join(out, f"{algo}-{env_name}")
+    _, summary = train(config, hp, seeds, out_dir=run_dir, progress=False)
+    visits = np.load(os.path.join(run_dir, "visits.npy")).sum(axis=0)        # [2, x, y] over seeds
+    env = envs.make(env_name, **config.env_kwargs)
+    pictures = {}
+    for i, who in enumerate(("population", "rl")):
+        if who == "population" and not config.pop_size:
+            continue
+        path = os.path.join(out, f"heatmap-{algo}-{env_name}-{who}.png")
+        counts_heatmap(visits[i], env, path, title=f"{algo} on {env_name}: {who} ({len(seeds)} seeds)")
+        pictures[who] = path
+    # The goal counts as reached by a run whose stored steps entered the goal's bin at least once.
+    gx, gy = env.goal
+    x0, _, y0, _ = env.position_extent
+    per_seed = np.load(os.path.join(run_dir, "visits.npy"))
+    reached = per_seed[:, :, int((gx - x0) * bins), int((gy - y0) * bins)].sum(axis=1) > 0
+    return {**{k: summary[k] for k in summary if k.endswith(("_mean", "_std")) or k in ("wall_s", "frames")},
+            "goal_bin_visited_per_seed": reached.tolist(), "pictures": pictures}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="trap-maze")
+    p.add_argument("--algos", nargs="+", default=["evorainbow-exp", "evorainbow", "sac"])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--frames", type=int, default=1_000_000)
+    p.add_argument("--bins", type=int, default=8, help="bins per maze cell")
+    p.add_argument("--out", default="experiments/results/heatmaps")
+    a = p.parse_args(argv)
+    print("reproduce with: python experiments/maze_heatmaps.py " + " ".join(shlex.quote(x) for x in sys.argv[1:]))
+    os.makedirs(a.out, exist_ok=True)
+    summary = {}
+    for algo in a.algos:
+        summary[f"{algo}/{a.env}"] = run(a.env, algo, a.seeds, a.frames, a.out, a.bins)
+        write_json(os.path.join(a.out, "summary.json"), summary)
+        print(json.dumps({algo: summary[f"{algo}/{a.env}"]}, indent=1), flush=True)
+
+
+if __name__ == "__main__":
+    main()
