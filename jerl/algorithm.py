@@ -46,8 +46,8 @@ class State:
     frames: jax.Array       # int32: stored (counted) frames so far
     rl_frames: jax.Array    # int32: frames of the RL explorers so far
     generation: jax.Array   # int32
-    visits: jax.Array       # int32 [2, x bins, y bins]: steps the population (0) and RL explorers (1) spent in
-                            # each bin since the start ([0] when config.visit_bins = 0)
+    visits: Any             # int32 [2, x bins, y bins]: steps the population (0) and RL explorers (1) spent in
+                            # each bin since the start (() when config.visit_bins = 0)
 
 
 def _all_finite(tree) -> jax.Array:
@@ -63,9 +63,12 @@ class ERL:
         self.env = envs.make(config.env, **config.env_kwargs)
         spec = self.env.spec
         validate(config, episode_length=spec.episode_length)
-        if spec.discrete:
-            raise ValueError(f"env {config.env!r} has discrete actions; the TD3-based algorithms need continuous ones")
-        self.arch = make_architecture(config.architecture, spec.observation_size, spec.action_size, config.hidden)
+        if spec.discrete != (config.learner == "dqn"):
+            raise ValueError(f"env {config.env!r} has {'discrete' if spec.discrete else 'continuous'} actions: "
+                             f"config.learner = {config.learner!r} is not allowed (learner must be "
+                             f"{'dqn' if spec.discrete else 'td3 or sac'})")
+        self.arch = make_architecture(config.architecture, spec.observation_size, spec.action_size, config.hidden,
+                                      spec.observation_shape, spec.discrete)
         self.learner = make_learner(config, self.arch)
         template = self.arch.init_genome(jax.random.PRNGKey(0))
         flat, self.unravel = population.flatten(template)
@@ -104,7 +107,9 @@ class ERL:
         k_learner, k_mean, k_run = jax.random.split(key, 3)
         learner = self.learner.init(k_learner, self.rl_hparams(hp))
         obs = jnp.zeros(self.env.spec.observation_shape)
-        example = {"obs": obs, "action": jnp.zeros((self.env.spec.action_size,)), "reward": jnp.zeros(()),
+        action = (jnp.zeros((), jnp.int32) if self.env.spec.discrete
+                  else jnp.zeros((self.env.spec.action_size,)))
+        example = {"obs": obs, "action": action, "reward": jnp.zeros(()),
                    "next_obs": obs, "terminated": jnp.zeros((), bool)}
         buffer = replay_init(example, self.config.buffer_size)
         if self.cem is not None:
@@ -116,7 +121,8 @@ class ERL:
         return State(key=k_run, hp=hp, learner=learner, buffer=buffer, ea=ea, rl_slot=zero - 1,
                      champion=jnp.zeros((self.genome_size,)), has_champion=jnp.zeros((), bool),
                      frames=zero, rl_frames=zero, generation=zero,
-                     visits=jnp.zeros((2,) + self.visit_grid[3:] if self.visit_grid else (0,), jnp.int32))
+                     # () when off: no leaf at all (checkpointers refuse zero-size arrays)
+                     visits=jnp.zeros((2,) + self.visit_grid[3:], jnp.int32) if self.visit_grid else ())
 
     # ---- one generation ------------------------------------------------------------------------------------------
     def step(self, s: State):
@@ -239,14 +245,19 @@ class ERL:
         first, last = (self.n_pop, self.n_pop + self.n_explore) if explorers else (0, 0)
         rl_hp = self.rl_hparams(s.hp)
 
+        discrete, n_actions = self.env.spec.discrete, self.env.spec.action_size
+
         def policy(obs, key):
             k_explore, k_uniform = jax.random.split(key)
             a = act(s.learner.shared, genomes, obs)
             if last > first:
-                e_obs = obs[first:last]
-                e = self.learner.explore(s.learner, e_obs, k_explore, rl_hp)
-                uniform = jax.random.uniform(k_uniform, e.shape, minval=lo, maxval=hi)
-                a = a.at[first:last].set(jnp.clip(jnp.where(warm, uniform, e), lo, hi))
+                e = self.learner.explore(s.learner, obs[first:last], k_explore, rl_hp, s.rl_frames)
+                if discrete:
+                    e = jnp.where(warm, jax.random.randint(k_uniform, e.shape, 0, n_actions, jnp.int32), e)
+                else:
+                    uniform = jax.random.uniform(k_uniform, e.shape, minval=lo, maxval=hi)
+                    e = jnp.clip(jnp.where(warm, uniform, e), lo, hi)
+                a = a.at[first:last].set(e)
             return a
         return policy
 

@@ -14,18 +14,34 @@ from typing import Any, Sequence
 import jax
 import jax.numpy as jnp
 
-from jerl.networks import Torso, apply_head, init_head
+from jerl.networks import ConvTorso, Torso, apply_head, init_head
 
 
 @dataclasses.dataclass(frozen=True)
 class _Architecture:
     obs_size: int
-    action_size: int
+    action_size: int                     # action dimensions, or the number of actions when ``discrete``
     hidden: Sequence[int] = (400, 300)   # the state representation (shared or per actor)
+    obs_shape: tuple = ()                # (H, W, C) image observations get MinAtar's conv torso; () a vector
+    discrete: bool = False               # the policy is argmax over the head's outputs (its Q-values), else tanh
+    channels: int = 16                   # conv filters (image observations)
 
     @property
     def _torso(self):
+        if len(self.obs_shape) == 3:
+            return ConvTorso(self.channels, self.hidden[-1])
         return Torso(tuple(self.hidden))
+
+    def _init_torso(self, key):
+        return self._torso.init(key, jnp.zeros(self.obs_shape if self.obs_shape else (self.obs_size,)))
+
+    def _output(self, logits):
+        if self.discrete:
+            return jnp.argmax(logits, axis=-1).astype(jnp.int32)
+        return jnp.tanh(logits)
+
+    def act(self, shared, genome, obs):
+        return self._output(apply_head(self.head(genome), self.genome_features(shared, genome, obs)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,7 +50,7 @@ class Shared(_Architecture):
     has_shared = True
 
     def init_shared(self, key) -> Any:
-        return self._torso.init(key, jnp.zeros((self.obs_size,)))
+        return self._init_torso(key)
 
     def init_genome(self, key, scale: float = 1.0) -> jax.Array:
         return init_head(key, self.hidden[-1], self.action_size, scale)
@@ -45,9 +61,6 @@ class Shared(_Architecture):
     def genome_features(self, shared, genome, obs):
         """The features the genome's head reads: here the shared representation's."""
         return self.features(shared, obs)
-
-    def act(self, shared, genome, obs):
-        return jnp.tanh(apply_head(self.head(genome), self.genome_features(shared, genome, obs)))
 
     def head(self, genome) -> jax.Array:
         """The linear head a PeVFA reads."""
@@ -64,7 +77,7 @@ class Private(_Architecture):
 
     def init_genome(self, key, scale: float = 1.0) -> Any:
         kt, kh = jax.random.split(key)
-        return {"torso": self._torso.init(kt, jnp.zeros((self.obs_size,))),
+        return {"torso": self._init_torso(kt),
                 "head": init_head(kh, self.hidden[-1], self.action_size, scale)}
 
     def features(self, shared, obs):
@@ -74,9 +87,6 @@ class Private(_Architecture):
         """The features the genome's head reads: here the genome's own torso's."""
         return self._torso.apply(genome["torso"], obs)
 
-    def act(self, shared, genome, obs):
-        return jnp.tanh(apply_head(self.head(genome), self.genome_features(shared, genome, obs)))
-
     def head(self, genome) -> jax.Array:
         return genome["head"]
 
@@ -84,7 +94,9 @@ class Private(_Architecture):
 ARCHITECTURES = {"shared": Shared, "private": Private}
 
 
-def make_architecture(name: str, obs_size: int, action_size: int, hidden: Sequence[int]):
+def make_architecture(name: str, obs_size: int, action_size: int, hidden: Sequence[int], obs_shape: tuple = (),
+                      discrete: bool = False):
     if name not in ARCHITECTURES:
         raise ValueError(f"architecture must be one of {sorted(ARCHITECTURES)}, got {name!r}")
-    return ARCHITECTURES[name](obs_size, action_size, tuple(hidden))
+    image = tuple(obs_shape) if len(obs_shape) == 3 else ()
+    return ARCHITECTURES[name](obs_size, action_size, tuple(hidden), image, discrete)

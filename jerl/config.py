@@ -13,6 +13,7 @@ from flax import struct
 
 from jerl.ea.cem import CEMParams
 from jerl.learners import LEARNERS
+from jerl.learners.dqn.learner import DQNParams
 from jerl.learners.sac.learner import SACParams
 from jerl.learners.td3 import TD3Params
 
@@ -28,7 +29,7 @@ class Config:
     env_options: tuple = ()          # ((name, value), ...) passed to envs.make; a tuple keeps Config hashable
     # mechanisms (static)
     algo: str = "evorainbow"         # the preset this config came from (for the record)
-    learner: str = "td3"             # the RL part: td3 or sac (jerl.learners)
+    learner: str = "td3"             # the RL part: td3, sac or dqn (jerl.learners)
     architecture: str = "shared"
     ea: str = "cem"
     pop_size: int = 5
@@ -84,6 +85,7 @@ class HParams:
     group (``td3.gamma``, ``cem.damp_init``); a run reads only its own learner's group."""
     td3: TD3Params = TD3Params()
     sac: SACParams = SACParams()
+    dqn: DQNParams = DQNParams()
     cem: CEMParams = CEMParams()
     theta: float = 1.0               # probability of the REAL (full-episode) evaluation in a generation
     tau_ea: float = 0.0              # genetic soft update coefficient (0 = off)
@@ -107,7 +109,7 @@ class HParams:
 
 _SCALARS = ("theta", "tau_ea")
 # Fields that are probabilities or rates, in any group.
-_UNIT_INTERVAL = ("theta", "tau_ea", "tau", "gamma", "damp_decay")
+_UNIT_INTERVAL = ("theta", "tau_ea", "tau", "gamma", "damp_decay", "eps_start", "eps_end", "rms_decay")
 _POSITIVE = ("init_alpha",)          # a temperature starts at log(init_alpha)
 
 

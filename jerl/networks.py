@@ -50,6 +50,39 @@ class Torso(nn.Module):
         return x
 
 
+# ---- MinAtar's convolutional torso (Young & Tian 2019) ---------------------------------------------------------
+
+class Conv(nn.Module):
+    """``nn.Conv2d(in, features, kernel, stride=1, padding=0)`` on NHWC input, PyTorch's initialisation."""
+    features: int
+    kernel: int = 3
+
+    @nn.compact
+    def __call__(self, x):
+        fan_in = self.kernel * self.kernel * x.shape[-1]
+        init = torch_uniform()
+        w = self.param("kernel", lambda k, s: init(k, s, fan_in=fan_in),
+                       (self.kernel, self.kernel, x.shape[-1], self.features))
+        b = self.param("bias", lambda k, s: init(k, s, fan_in=fan_in), (self.features,))
+        batch = x.shape[:-3]
+        x = x.reshape((-1,) + x.shape[-3:])
+        y = jax.lax.conv_general_dilated(x, w, window_strides=(1, 1), padding="VALID",
+                                         dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        return (y + b).reshape(batch + y.shape[1:])
+
+
+class ConvTorso(nn.Module):
+    """obs [..., H, W, C] -> features [..., hidden]: conv -> ReLU -> flatten -> linear -> ReLU."""
+    channels: int = 16
+    hidden: int = 128
+
+    @nn.compact
+    def __call__(self, obs):
+        x = nn.relu(Conv(self.channels)(obs))
+        x = x.reshape(x.shape[:-3] + (-1,))
+        return nn.relu(Linear(self.hidden)(x))
+
+
 # ---- linear policy heads -------------------------------------------------------------------------------------
 # A head is one matrix W of shape [features + 1, actions]: the last row is the bias. Keeping a head as a single
 # array makes it the "genome" that CEM, GA operators and the PeVFA read, with no pytree bookkeeping.

@@ -17,6 +17,10 @@ EVORAINBOW_TASKS = {
     "trap-maze": (1.0, 1e-5, 0.6),
     "wall-task": (1.0, 1e-3, 1.0),
     "large-maze": (1.0, 1e-1, 0.6),
+    "freeway": (0.2, 1e-2, 0.1),
+    "space-invaders": (0.4, 1e-2, 0.1),
+    "breakout": (0.4, 1e-3, 0.1),
+    "asterix": (0.8, 1e-2, 0.3),
 }
 # task -> (noise magnitude, tau_EA[, gamma]) of EvoRainbow-Exp (theta = 1: never the surrogate)
 EVORAINBOW_EXP_TASKS = {
@@ -28,6 +32,10 @@ EVORAINBOW_EXP_TASKS = {
     "trap-maze": (1e-1, 0.0),
     "wall-task": (1e-2, 0.1),
     "large-maze": (1e-1, 0.3),
+    "freeway": (1e-4, 0.0),
+    "space-invaders": (1e-2, 0.3),
+    "breakout": (1e-3, 0.3),
+    "asterix": (1e-3, 0.1),
 }
 # Tasks the paper does not cover get the middle of its grids.
 DEFAULT_EVORAINBOW = (0.5, 1e-3, 0.1)
@@ -41,6 +49,13 @@ MAZE_TASKS = {
     "large-maze": dict(horizon=160),
 }
 MAZE_DEFAULTS = dict(learner="sac", inject_every=10, hidden=(256, 256), critic_hidden=(256, 256), batch_size=256)
+
+# MinAtar: DQN is the RL part (MinAtar's reference network: the conv torso + 128 units is the shared
+# representation, a genome is the Q head), injection every 10 generations, the reference DQN's batch, warm-up and
+# epsilon schedule (jerl.learners.dqn); the buffer holds ERL's 1M rows.
+MINATAR_TASKS = ("breakout", "asterix", "freeway", "space-invaders")
+MINATAR_DEFAULTS = dict(learner="dqn", architecture="shared", inject_every=10, hidden=(128,), batch_size=32,
+                        warmup_frames=5_000, learning_starts=5_000, use_pevfa=False)
 
 # Small tasks for quick runs on a CPU: narrower networks and shorter warm-up, same mechanisms.
 SMALL_TASKS = {
@@ -61,11 +76,17 @@ def _sac(env):
                 inject_every=0, use_pevfa=False), {}
 
 
+def _dqn(env):
+    return dict(learner="dqn", architecture="shared", ea="none", pop_size=0, surrogate="none", soft_update=False,
+                inject_every=0, use_pevfa=False), {}
+
+
 def _evorainbow(env):
     theta, damp, tau = EVORAINBOW_TASKS.get(env, DEFAULT_EVORAINBOW)
-    # jerl's PeVFA is TD3's: with SAC (the mazes) the shared architecture runs without it (say so in the docs).
+    # jerl's PeVFA is TD3's: with SAC (the mazes) and DQN (MinAtar) the shared architecture runs without it.
+    other = env in MAZE_TASKS or env in MINATAR_TASKS
     return (dict(architecture="shared", ea="cem", pop_size=5, surrogate="critic_hstep", soft_update=True,
-                 use_pevfa=env not in MAZE_TASKS, **({} if env in MAZE_TASKS else {"inject_every": 1})),
+                 use_pevfa=not other, **({} if other else {"inject_every": 1})),
             {"theta": theta, "cem.damp_init": damp, "tau_ea": tau})
 
 
@@ -81,6 +102,7 @@ def _evorainbow_exp(env):
 PRESETS = {
     "td3": _td3,
     "sac": _sac,
+    "dqn": _dqn,
     "evorainbow": _evorainbow,
     "evorainbow-exp": _evorainbow_exp,
 }
@@ -96,6 +118,12 @@ def make(algo: str, env: str, **config_overrides) -> tuple[Config, HParams]:
         raise ValueError(f"unknown algo {algo!r}: algo must be one of {', '.join(names())}")
     fields, hp_overrides = PRESETS[algo](env)
     family = {**MAZE_DEFAULTS, **MAZE_TASKS[env]} if env in MAZE_TASKS else {}
+    if env in MINATAR_TASKS:
+        if algo == "evorainbow-exp":
+            raise ValueError("evorainbow-exp on MinAtar needs the private architecture with whole Q-networks as "
+                             "genomes, which jerl's DQN does not offer yet: use evorainbow or dqn")
+        # td3 and sac keep their learner, and the step then says why it cannot run on discrete actions.
+        family = dict(MINATAR_DEFAULTS) if algo in ("evorainbow", "dqn") else {}
     if env in MAZE_TASKS and algo == "td3":
         family = {k: v for k, v in family.items() if k != "learner"}   # TD3 stays TD3; "sac" is SAC's preset
     fields = {**SMALL_TASKS.get(env, {}), **family, **fields, **config_overrides}

@@ -520,3 +520,33 @@ def test_visit_counts_cover_every_stored_step_and_no_wall():
         assert (r, c) in env.layout.free_cells()
     with pytest.raises(ValueError, match="visit_bins"):
         ERL(presets.make("td3", "pendulum", visit_bins=2)[0])
+
+
+def test_discrete_evorainbow_on_minatar_runs_vmapped_with_integer_actions():
+    # The discrete EvoRainbow: conv torso shared, Q heads as genomes, CEM over heads, DQN as the RL part.
+    config, hp = presets.make("evorainbow", "breakout", hidden=(8,), batch_size=8, horizon=5, warmup_frames=40,
+                              learning_starts=20, num_test_episodes=1, buffer_size=2_000, pop_size=3,
+                              env_options=(("episode_length", 40),))
+    hp = hp.replace(theta=jnp.float32(0.0))              # always the surrogate once warm-up is over
+    algo = ERL(config)
+    assert algo.arch.discrete and algo.arch.obs_shape == (10, 10, 4) and algo.genome_size == 9 * 6
+    init = jax.jit(jax.vmap(algo.init))
+    step = jax.jit(jax.vmap(algo.step))
+    s = init(jax.random.split(jax.random.PRNGKey(0), 2), jax.tree.map(lambda x: jnp.stack([x, x]), hp))
+    before = s.learner.actor
+    for _ in range(40):      # breakout's first episodes are short: run until both seeds have trained a while
+        s, m = step(s)
+        if int(np.min(s.learner.updates)) > 50:
+            break
+    m = jax.device_get(m)
+    actions = np.asarray(s.buffer.data["action"])
+    assert actions.dtype == np.int32 and actions.shape == (2, 2_000)
+    filled = actions[:, : int(np.min(s.buffer.size))]
+    assert filled.min() >= 0 and filled.max() < 6 and len(np.unique(filled)) > 1
+    assert m["used_surrogate"].any() and np.isfinite(m["fitness"]).all()     # once a seed's warm-up is over
+    assert int(np.min(s.learner.updates)) > 0 and np.isfinite(m["q_loss"]).all()
+    assert not np.allclose(np.asarray(before), np.asarray(s.learner.actor))
+    with pytest.raises(ValueError, match="learner must be dqn"):
+        ERL(presets.make("td3", "breakout")[0])
+    with pytest.raises(ValueError, match="evorainbow-exp on MinAtar"):
+        presets.make("evorainbow-exp", "breakout")

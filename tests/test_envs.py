@@ -42,12 +42,15 @@ def rollout(name: str):
     return env, jax.device_get(dict(s0=s0, obs=obs, rew=rew, term=term, trunc=trunc, t=t, info=info))
 
 
-NAMES = envs.names()
+# Continuous-control tasks; MinAtar's discrete games have their own tests (tests/test_minatar.py).
+DISCRETE = {"breakout", "asterix", "freeway", "space-invaders"}
+NAMES = [n for n in envs.names() if n not in DISCRETE]
 
 
 def test_registry_lists_all_tasks():
-    assert set(NAMES) == {"ant", "halfcheetah", "hopper", "humanoid", "walker2d", "swimmer", "pendulum", "point",
+    assert set(envs.names()) - DISCRETE == {"ant", "halfcheetah", "hopper", "humanoid", "walker2d", "swimmer", "pendulum", "point",
                           "trap-maze", "wall-task", "large-maze"}
+    assert DISCRETE <= set(envs.names())
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -38,3 +38,14 @@ def test_locomotion_uses_td3_and_injects_every_generation():
 def test_unknown_algo_names_the_choices():
     with pytest.raises(ValueError, match="algo must be one of .*evorainbow"):
         presets.make("rainbow", "ant")
+
+
+@pytest.mark.parametrize("env,theta,damp,tau", [("freeway", 0.2, 1e-2, 0.1), ("space-invaders", 0.4, 1e-2, 0.1),
+                                                 ("breakout", 0.4, 1e-3, 0.1), ("asterix", 0.8, 1e-2, 0.3)])
+def test_minatar_evorainbow_table_8_with_dqn(env, theta, damp, tau):
+    config, hp = presets.make("evorainbow", env)
+    assert (float(hp.theta), float(hp.tau_ea)) == (theta, tau) and float(hp.cem.damp_init) == pytest.approx(damp)
+    assert config.learner == "dqn" and config.architecture == "shared" and config.inject_every == 10
+    assert config.hidden == (128,) and config.batch_size == 32 and not config.use_pevfa
+    dqn, _ = presets.make("dqn", env)
+    assert dqn.learner == "dqn" and dqn.pop_size == 0

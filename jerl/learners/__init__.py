@@ -3,13 +3,13 @@ what it needs from an RL agent:
 
     init(key, hp) -> state             state.shared, state.actor (a genome in the architecture's format)
     train(state, buffer, key, n, hp, heads, ea_active) -> (state, mean losses)   n: a traced update count
-    explore(state, obs, key, hp) -> actions     the exploration policy of the RL actor
+    explore(state, obs, key, hp, frames) -> actions     the RL actor's exploration policy (frames: RL frames so far)
     q_value(state, obs, action) -> [B]          the critic the fitness surrogate bootstraps with
 
 Learners are imported lazily so that a run pays only for its own."""
 from __future__ import annotations
 
-LEARNERS = ("td3", "sac")
+LEARNERS = ("td3", "sac", "dqn")
 
 
 def make_learner(config, arch):
@@ -19,4 +19,12 @@ def make_learner(config, arch):
     if config.learner == "sac":
         from jerl.learners.sac import SAC
         return SAC(arch, tuple(config.critic_hidden), config.batch_size)
+    if config.learner == "dqn":
+        from jerl.learners.dqn import DQN
+        if arch.name != "shared" or not arch.discrete or len(arch.obs_shape) != 3:
+            raise ValueError(f"config.learner = 'dqn' needs image observations, discrete actions and "
+                             f"architecture='shared' (the conv torso is the shared representation, a genome is the "
+                             f"Q head); got architecture={arch.name!r}, observation shape "
+                             f"{arch.obs_shape or (arch.obs_size,)}, discrete={arch.discrete}")
+        return DQN(arch.obs_shape, arch.action_size, arch.channels, arch.hidden[-1], config.batch_size)
     raise ValueError(f"config.learner = {config.learner!r} is not allowed: learner must be one of {LEARNERS}")

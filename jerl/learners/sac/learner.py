@@ -110,7 +110,7 @@ class SAC:
         """tanh(mean + std * eps) for any genome ``actor`` with the learner's log-std head (obs [..., obs])."""
         return losses.sample_action(self.arch, shared, actor, log_std, obs, key)[0]
 
-    def explore(self, state: SACState, obs, key, hp: SACParams | None = None):
+    def explore(self, state: SACState, obs, key, hp: SACParams | None = None, frames=None):
         """A stochastic action tanh(mean + std * eps) of the current policy (``hp`` is accepted for the learner
         protocol of ``jerl.learners`` and unused: SAC's exploration is its own policy's)."""
         return self.sample(state.shared, state.actor, state.log_std, obs, key)

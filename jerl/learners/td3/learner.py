@@ -86,7 +86,7 @@ class TD3:
     def act(self, state: TD3State, obs):
         return self.arch.act(state.shared, state.actor, obs)
 
-    def explore(self, state: TD3State, obs, key, hp: TD3Params):
+    def explore(self, state: TD3State, obs, key, hp: TD3Params, frames=None):
         """The actor plus Gaussian noise (the caller clips to the action box)."""
         a = self.act(state, obs)
         return a + hp.expl_noise * jax.random.normal(key, a.shape)
