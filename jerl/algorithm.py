@@ -6,9 +6,10 @@ numbers (``HParams``): TD3 is the step with no population.  The step reads in th
 same batched rollout as the population's evaluation, so it uses the actor from before this generation's
 genetic soft update).
 
-Batch layout of the one rollout per generation, B = N + E + 2 * n_test (without population: E + n_test):
-    [ population (N) | RL explorers (E) | last generation's champion (n_test) | RL actor, greedy (n_test) ]
-Population and explorer transitions are stored and counted; test episodes are neither.
+Batch layout of the one rollout per generation, B = N + E + 2 * n_test (+ N) (without population: E + n_test):
+    [ population (N) | RL explorers (E) | last generation's champion (n_test) | RL actor, greedy (n_test)
+      | population again, full episodes (N, only with ``surrogate_check_every``) ]
+Population and explorer transitions are stored and counted; test and check episodes are neither.
 """
 from __future__ import annotations
 
@@ -28,8 +29,9 @@ from jerl.ea.cem import SepCEM
 from jerl.learners import make_learner
 from jerl.mechanisms.influence import genetic_soft_update
 from jerl.mechanisms.injection import place_rl, worst_slot
-from jerl.mechanisms.surrogate import generation_control, hstep_bootstrap
-from jerl.replay import ReplayState, replay_add, replay_init
+from jerl.mechanisms.diagnostics import surrogate_quality
+from jerl.mechanisms.surrogate import buffer_fitness, generation_control, hstep_bootstrap, top_k_mask
+from jerl.replay import ReplayState, replay_add, replay_init, replay_sample
 from jerl.rollout import rollout
 
 
@@ -93,7 +95,8 @@ class ERL:
     @property
     def batch_size(self) -> int:
         tests = 2 * self.n_test if self.n_pop else self.n_test
-        return self.n_pop + self.n_explore + tests
+        checks = self.n_pop if self.config.surrogate_check_every else 0
+        return self.n_pop + self.n_explore + tests + checks
 
     def default_hparams(self) -> HParams:
         return HParams()
@@ -130,7 +133,8 @@ class ERL:
         rl_hp = self.rl_hparams(hp)
         N, E, n_test = self.n_pop, self.n_explore, self.n_test
         T = self.env.spec.episode_length
-        key, k_ask, k_coin, k_roll, k_train = jax.random.split(s.key, 5)
+        key, k_ask, k_coin, k_roll, k_train, k_states = jax.random.split(s.key, 6)
+        source, _, form = cfg.surrogate.partition("_")      # ("critic" | "pevfa", "hstep" | "buffer")
         rl_flat, _ = population.flatten(s.learner.actor)
         warm = s.rl_frames < cfg.warmup_frames        # population plays only once RL warm-up is over
 
@@ -139,7 +143,9 @@ class ERL:
             samples = place_rl(self.cem.ask(k_ask, s.ea), rl_flat, s.rl_slot)
             use_surrogate = generation_control(k_coin, hp.theta) if cfg.surrogate != "none" else jnp.bool_(False)
             use_surrogate = jnp.logical_and(use_surrogate, jnp.logical_not(warm))
-            pop_limit = jnp.where(warm, 0, jnp.where(use_surrogate, cfg.horizon, T))
+            # H steps for an H-step surrogate; none at all for a Buffer one (it reads stored states only)
+            pop_limit = jnp.where(warm, 0, jnp.where(use_surrogate, cfg.horizon if form == "hstep" else 0, T))
+            check = use_surrogate & (s.generation % max(cfg.surrogate_check_every, 1) == 0)
         else:
             samples = jnp.zeros((0, self.genome_size))
             use_surrogate = jnp.bool_(False)
@@ -150,29 +156,37 @@ class ERL:
         if N:
             groups.append((jnp.tile(s.champion, (n_test, 1)), jnp.where(s.has_champion, T, 0)))
         groups.append((jnp.tile(rl_flat, (n_test, 1)), T))
+        if N and cfg.surrogate_check_every:
+            groups.append((samples, jnp.where(check, T, 0)))
         flat_genomes = jnp.concatenate([g for g, _ in groups])
         limits = jnp.concatenate([jnp.full((g.shape[0],), lim, jnp.int32) for g, lim in groups])
         is_explorer = (jnp.arange(self.batch_size) >= N) & (jnp.arange(self.batch_size) < N + E)
         traj = rollout(self.env, self._policy(s, flat_genomes, warm), k_roll, limits, T, rl_hp.gamma)
 
-        # 3. Fitness: real returns, or the critic's H-step bootstrap.
-        fitness = jnp.zeros((N,))
+        # 3. Fitness: real returns, or the surrogate.
+        fitness, quality = jnp.zeros((N,)), {}
         if N:
             pop_genomes = jax.vmap(self.unravel)(samples)
-            if cfg.surrogate == "critic_hstep":
-                s_h = traj.final_obs[:N]
-                a_h = jax.vmap(self.arch.act, (None, 0, 0))(s.learner.shared, pop_genomes, s_h)
-                q_h = self.learner.q_value(s.learner, s_h, a_h)
-                surrogate = hstep_bootstrap(traj.discounted[:N], q_h, traj.ended[:N], rl_hp.gamma, cfg.horizon)
-                fitness = jnp.where(use_surrogate, surrogate, traj.returns[:N])
-            else:
-                fitness = traj.returns[:N]
+            fitness = traj.returns[:N]
+            if cfg.surrogate != "none":
+                surrogate = self._surrogate(s, pop_genomes, traj, source, form, rl_hp, k_states)
+                fitness = jnp.where(use_surrogate, surrogate, fitness)
+                if cfg.surrogate_check_every:
+                    true = traj.returns[-N:]
+                    quality = jax.tree.map(lambda q: jnp.where(check, q, jnp.nan),
+                                           surrogate_quality(true, surrogate))
+                    quality = {f"surrogate_{k}": v for k, v in quality.items()}
             fitness = jnp.where(warm, 0.0, fitness)
 
-        # 4. Shared replay: every population and explorer frame is stored and counted.
-        rows, stored = traj.transitions(N + E)
+        # 4. Shared replay: every population and explorer frame is counted, and stored unless the Experience
+        #    Filter keeps only the best individuals' (the RL explorers' frames are always stored).
+        rows, played = traj.transitions(N + E)
+        stored = played
+        if N:
+            member_kept = jnp.concatenate([top_k_mask(fitness, hp.keep_fraction), jnp.ones((E,), bool)])
+            stored = played & jnp.tile(member_kept, traj.valid.shape[0])
         buffer = replay_add(s.buffer, rows, stored)
-        new_frames = stored.sum().astype(jnp.int32)
+        new_frames = played.sum().astype(jnp.int32)
         rl_frames = s.rl_frames + (traj.valid & is_explorer[None, :]).sum().astype(jnp.int32)
 
         visits = self._count_visits(s.visits, traj) if self.visit_grid else s.visits
@@ -192,7 +206,7 @@ class ERL:
                          for name in ("actor", "actor_target") if hasattr(learner, name)}
                 learner = learner.replace(**moved)
 
-        # 7. TD3: as many gradient iterations as frames stored this generation.
+        # 7. TD3: as many gradient iterations as frames played this generation.
         can_train = (buffer.size >= cfg.learning_starts) & (rl_frames >= cfg.warmup_frames)
         n_updates = jnp.where(can_train, new_frames, 0)
         heads = None
@@ -217,6 +231,8 @@ class ERL:
                                      if N and n_test else nan),
             "rl_test_return": test_returns[-n_test:].mean() if n_test else nan,
             "params_finite": _all_finite((learner, ea)),
+            "stored_frames": stored.sum().astype(jnp.int32),
+            **quality,
             **losses,
         }
         new = s.replace(key=key, learner=learner, buffer=buffer, ea=ea, rl_slot=rl_slot,
@@ -225,6 +241,25 @@ class ERL:
                         frames=s.frames + new_frames, rl_frames=rl_frames, generation=s.generation + 1,
                         visits=visits)
         return new, metrics
+
+    def _surrogate(self, s: State, pop_genomes, traj, source, form, rl_hp, key):
+        """The population's surrogate fitness: ``source`` critic | pevfa, ``form`` hstep | buffer."""
+        act = self.arch.act
+        shared = s.learner.shared
+
+        def value(genome, obs):
+            a = act(shared, genome, obs)
+            if source == "pevfa":
+                return self.learner.pevfa_value(s.learner, obs, a, self.arch.head(genome))
+            return self.learner.q_value(s.learner, obs, a)
+
+        N = self.n_pop
+        if form == "hstep":
+            s_h = traj.final_obs[:N]
+            q_h = jax.vmap(lambda g, o: value(g, o[None])[0])(pop_genomes, s_h)
+            return hstep_bootstrap(traj.discounted[:N], q_h, traj.ended[:N], rl_hp.gamma, self.config.horizon)
+        states = replay_sample(s.buffer, key, self.config.surrogate_states)["obs"]
+        return buffer_fitness(value, pop_genomes, states)
 
     def _count_visits(self, visits, traj):
         """Add the stored steps of the population and the RL explorers to their visitation histograms."""

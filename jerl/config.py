@@ -19,7 +19,7 @@ from jerl.learners.td3 import TD3Params
 
 ARCHITECTURES = ("shared", "private")
 EAS = ("cem", "none")
-SURROGATES = ("none", "critic_hstep")
+SURROGATES = ("none", "critic_hstep", "critic_buffer", "pevfa_hstep", "pevfa_buffer")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,6 +35,10 @@ class Config:
     pop_size: int = 5
     surrogate: str = "critic_hstep"
     horizon: int = 200               # H of the H-step surrogate
+    surrogate_states: int = 256      # buffer states the Buffer surrogates average over
+    surrogate_check_every: int = 0   # > 0: every this many generations in which the surrogate is used, also play
+                                     # the population's full episodes (uncounted) and log the surrogate's Spearman
+                                     # rho and error against them (the paper's Figure 8)
     soft_update: bool = True         # genetic soft update of the RL actor toward the elite
     inject_every: int = 1            # generations between RL->population injections (0 = never)
     use_pevfa: bool = True           # ERL-Re2's PeVFA and representation loss (shared architecture)
@@ -89,6 +93,8 @@ class HParams:
     cem: CEMParams = CEMParams()
     theta: float = 1.0               # probability of the REAL (full-episode) evaluation in a generation
     tau_ea: float = 0.0              # genetic soft update coefficient (0 = off)
+    keep_fraction: float = 1.0       # Experience Filter: only the top fraction of the population (by fitness)
+                                     # enters the replay buffer (1 = everybody; the RL explorers always do)
 
     @classmethod
     def groups(cls) -> tuple[str, ...]:
@@ -107,9 +113,9 @@ class HParams:
         return replace_hparams(cls(), flat)
 
 
-_SCALARS = ("theta", "tau_ea")
+_SCALARS = ("theta", "tau_ea", "keep_fraction")
 # Fields that are probabilities or rates, in any group.
-_UNIT_INTERVAL = ("theta", "tau_ea", "tau", "gamma", "damp_decay", "eps_start", "eps_end", "rms_decay")
+_UNIT_INTERVAL = ("theta", "tau_ea", "keep_fraction", "tau", "gamma", "damp_decay", "eps_start", "eps_end", "rms_decay")
 _POSITIVE = ("init_alpha",)          # a temperature starts at log(init_alpha)
 
 
@@ -152,11 +158,12 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
     need(config.architecture in ARCHITECTURES, "architecture", config.architecture, f"one of {ARCHITECTURES}")
     need(config.ea in EAS, "ea", config.ea, f"one of {EAS}")
     need(config.surrogate in SURROGATES, "surrogate", config.surrogate, f"one of {SURROGATES}")
-    for name in ("batch_size", "buffer_size", "num_envs", "horizon", "frames", "gens_per_chunk"):
+    for name in ("batch_size", "buffer_size", "num_envs", "horizon", "frames", "gens_per_chunk",
+                 "surrogate_states"):
         v = getattr(config, name)
         need(is_int(v) and v >= 1, name, v, "an integer >= 1")
     for name in ("pop_size", "num_test_episodes", "warmup_frames", "learning_starts", "inject_every",
-                 "visit_bins"):
+                 "visit_bins", "surrogate_check_every"):
         v = getattr(config, name)
         need(is_int(v) and v >= 0, name, v, "an integer >= 0")
     for name in ("soft_update", "use_pevfa"):
@@ -181,6 +188,9 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
              "False unless architecture='shared' (a PeVFA reads linear heads)")
     if config.surrogate != "none":
         need(config.pop_size >= 1, "surrogate", config.surrogate, "'none' when there is no population")
+    if config.surrogate.startswith("pevfa"):
+        need(config.use_pevfa, "surrogate", config.surrogate, "a critic_* surrogate unless use_pevfa=True "
+             "(a PeVFA surrogate reads the PeVFA)")
     if episode_length is not None:
         need(config.horizon <= episode_length, "horizon", config.horizon,
              f"<= the episode length ({episode_length})")

@@ -550,3 +550,57 @@ def test_discrete_evorainbow_on_minatar_runs_vmapped_with_integer_actions():
         ERL(presets.make("td3", "breakout")[0])
     with pytest.raises(ValueError, match="evorainbow-exp on MinAtar"):
         presets.make("evorainbow-exp", "breakout")
+
+
+def _warm_point(**kw):
+    config, hp = presets.make("evorainbow", "point", pop_size=5, num_test_episodes=2, **kw)
+    return config, hp
+
+
+def test_experience_filter_stores_only_the_best_individuals_but_counts_every_frame():
+    config, hp = _warm_point(surrogate="none")
+    hp = hp.replace(keep_fraction=jnp.float32(0.4), theta=jnp.float32(1.0))
+    compiled = Compiled(config, hp)
+    s = compiled.init(jax.random.PRNGKey(1), hp)
+    stored_total, played_total, filtered = 0, 0, False
+    for _ in range(14):
+        size_before, frames_before = int(s.buffer.size), int(s.frames)
+        s, m = compiled.step(s)
+        stored, played = int(s.buffer.size) - size_before, int(s.frames) - frames_before
+        assert stored == int(m["stored_frames"]) and played == int(m["frames"]) - frames_before
+        filtered |= stored < played
+        stored_total, played_total = stored_total + stored, played_total + played
+    assert filtered and stored_total < played_total      # once the population plays, 3 of its 5 are left out
+
+
+def test_critic_buffer_surrogate_plays_no_population_steps_and_is_checked_against_real_returns():
+    config, hp = _warm_point(surrogate="critic_buffer", surrogate_states=32, surrogate_check_every=1)
+    hp = hp.replace(theta=jnp.float32(0.0))                 # always the surrogate after warm-up
+    compiled = Compiled(config, hp)
+    assert compiled.algo.batch_size == 5 + 1 + 2 + 2 + 5
+    s = compiled.init(jax.random.PRNGKey(2), hp)
+    seen = 0
+    for _ in range(16):
+        rl_before, frames_before = int(s.rl_frames), int(s.frames)
+        s, m = compiled.step(s)
+        if bool(m["used_surrogate"]):
+            seen += 1
+            # only the RL explorer played counted steps: the Buffer surrogate reads stored states
+            assert int(s.frames) - frames_before == int(s.rl_frames) - rl_before
+            assert np.isfinite(float(m["surrogate_spearman"])) or np.ptp(np.asarray(m["fitness"])) == 0
+            assert np.isfinite(float(m["surrogate_abs_error"]))
+            assert len(np.unique(np.asarray(m["fitness"]))) > 1
+        else:
+            assert np.isnan(float(m["surrogate_abs_error"]))
+    assert seen >= 3
+
+
+def test_pevfa_surrogate_needs_the_pevfa():
+    with pytest.raises(ValueError, match="use_pevfa"):
+        ERL(presets.make("evorainbow-exp", "point", surrogate="pevfa_hstep")[0])
+    config, hp = _warm_point(surrogate="pevfa_hstep")
+    compiled = Compiled(config, hp.replace(theta=jnp.float32(0.0)))
+    s = compiled.init(jax.random.PRNGKey(3), compiled.hp)
+    for _ in range(12):
+        s, m = compiled.step(s)
+    assert bool(m["used_surrogate"]) and np.isfinite(np.asarray(m["fitness"])).all()

@@ -217,3 +217,24 @@ def test_worst_slot():
     assert int(ws(fitness, False)) == -1
     assert ws(fitness, True).dtype == jnp.int32
     assert int(ws(jnp.array([2.0, 1.0, 0.5]), jnp.bool_(True))) == 2
+
+
+# ---- Buffer surrogates and the Experience Filter ----------------------------------------------------------------
+def test_buffer_fitness_is_the_mean_value_over_states():
+    from jerl.mechanisms.surrogate import buffer_fitness
+    genomes = jnp.array([[1.0, 0.0], [0.0, 2.0], [1.0, 1.0]])
+    states = jnp.array([[1.0, 2.0], [3.0, -1.0], [0.5, 0.5], [2.0, 2.0]])
+    value = lambda g, obs: obs @ g                          # a known "Q(s, pi_g(s))"
+    got = jax.jit(lambda g, s: buffer_fitness(value, g, s))(genomes, states)
+    np.testing.assert_allclose(got, (np.asarray(states) @ np.asarray(genomes).T).mean(0), rtol=1e-6)
+
+
+def test_top_k_mask_keeps_the_stated_fraction_of_the_best():
+    from jerl.mechanisms.surrogate import top_k_mask
+    f = jnp.array([3.0, -1.0, 7.0, 7.0, 0.5])
+    np.testing.assert_array_equal(top_k_mask(f, 0.4), [False, False, True, True, False])     # ceil(2.0) = 2
+    np.testing.assert_array_equal(top_k_mask(f, 0.5), [True, False, True, True, False])      # ceil(2.5) = 3
+    np.testing.assert_array_equal(top_k_mask(f, 1.0), [True] * 5)
+    np.testing.assert_array_equal(top_k_mask(f, 0.0), [False] * 5)
+    keep = jax.jit(jax.vmap(top_k_mask, (None, 0)))(f, jnp.array([0.2, 0.6]))          # traced fractions
+    assert keep.sum(1).tolist() == [1, 3] and bool(keep[0, 2])                            # ties: first index

@@ -95,6 +95,11 @@ class TD3:
         q1, _ = self.critic.apply(state.critic, obs, action)
         return q1
 
+    def pevfa_value(self, state: TD3State, obs, action, head):
+        """min(Q1, Q2) of the PeVFA for the policy with linear head ``head`` (ERL-Re2's surrogate value)."""
+        q1, q2 = self.pevfa.apply(state.pevfa, obs, action, head)
+        return jnp.minimum(q1, q2)
+
     # ---- one gradient iteration ------------------------------------------------------------------------------
     def update(self, state: TD3State, batch, key, policy_step: bool, hp: TD3Params, heads, ea_active):
         """One iteration of the release's loop: PeVFA, critic, then (if ``policy_step``, a static flag) actor,
