@@ -79,6 +79,9 @@ class ERL:
         self.n_explore = config.num_envs
         self.n_test = config.num_test_episodes
         self.cem = SepCEM(self.genome_size, self.n_pop) if config.ea == "cem" else None
+        # Individual Control asks twice the population from the same distribution, then keeps the best half.
+        self.cem_wide = (SepCEM(self.genome_size, 2 * self.n_pop)
+                         if self.cem is not None and config.surrogate_usage == "individual" else None)
         self.visit_grid = None
         if config.visit_bins:
             if not hasattr(self.env, "position"):
@@ -138,10 +141,18 @@ class ERL:
         rl_flat, _ = population.flatten(s.learner.actor)
         warm = s.rl_frames < cfg.warmup_frames        # population plays only once RL warm-up is over
 
-        # 1. Ask the EA; the slot holding last generation's RL injection gets the RL weights.
+        # 1. Ask the EA (with Individual Control: twice as many, the surrogate's best half kept); the slot holding
+        #    last generation's RL injection gets the RL weights.
         if N:
-            samples = place_rl(self.cem.ask(k_ask, s.ea), rl_flat, s.rl_slot)
-            use_surrogate = generation_control(k_coin, hp.theta) if cfg.surrogate != "none" else jnp.bool_(False)
+            if self.cem_wide is not None:
+                candidates = self.cem_wide.ask(k_ask, s.ea)
+                pre = self._surrogate(s, jax.vmap(self.unravel)(candidates), None, source, "buffer", rl_hp, k_coin)
+                samples = candidates[jnp.argsort(-pre, stable=True)[:N]]
+            else:
+                samples = self.cem.ask(k_ask, s.ea)
+            samples = place_rl(samples, rl_flat, s.rl_slot)
+            use_surrogate = (generation_control(k_coin, hp.theta)
+                             if cfg.surrogate != "none" and cfg.surrogate_usage == "generation" else jnp.bool_(False))
             use_surrogate = jnp.logical_and(use_surrogate, jnp.logical_not(warm))
             # H steps for an H-step surrogate; none at all for a Buffer one (it reads stored states only)
             pop_limit = jnp.where(warm, 0, jnp.where(use_surrogate, cfg.horizon if form == "hstep" else 0, T))
@@ -168,7 +179,7 @@ class ERL:
         if N:
             pop_genomes = jax.vmap(self.unravel)(samples)
             fitness = traj.returns[:N]
-            if cfg.surrogate != "none":
+            if cfg.surrogate != "none" and cfg.surrogate_usage == "generation":
                 surrogate = self._surrogate(s, pop_genomes, traj, source, form, rl_hp, k_states)
                 fitness = jnp.where(use_surrogate, surrogate, fitness)
                 if cfg.surrogate_check_every:
@@ -194,13 +205,15 @@ class ERL:
         # 5. EA update, 6. genetic soft update toward the elite (unless the elite is the RL copy itself).
         learner = s.learner
         ea, elite, rl_is_elite, soft = s.ea, jnp.int32(-1), jnp.bool_(False), jnp.bool_(False)
+        elite_genome, guide_on = None, False
         if N:
             ea = self.cem.tell(samples, fitness, s.ea, hp.cem)
             elite = jnp.argmax(fitness).astype(jnp.int32)
             rl_is_elite = elite == s.rl_slot
+            elite_genome = jax.tree.map(lambda x: x[elite], pop_genomes)
+            guide_on = jnp.logical_not(warm) & jnp.logical_not(rl_is_elite)
             if cfg.soft_update:
                 soft = (s.rl_slot >= 0) & jnp.logical_not(rl_is_elite) & (hp.tau_ea > 0)
-                elite_genome = jax.tree.map(lambda x: x[elite], pop_genomes)
                 # The actor and, for learners that keep one (TD3, DQN), its target network.
                 moved = {name: genetic_soft_update(getattr(learner, name), elite_genome, hp.tau_ea, soft)
                          for name in ("actor", "actor_target") if hasattr(learner, name)}
@@ -213,8 +226,10 @@ class ERL:
         if N and cfg.use_pevfa:
             heads = jnp.concatenate([jax.vmap(self.arch.head)(pop_genomes),
                                      self.arch.head(learner.actor)[None]])
+        # Elite Policy Guide: the actor also imitates this generation's elite (unless that is the RL copy).
+        guide = dict(guide=elite_genome, guide_on=guide_on) if cfg.policy_guide else {}
         learner, losses = self.learner.train(learner, buffer, k_train, n_updates, rl_hp, heads,
-                                             ea_active=s.generation > 0)
+                                             ea_active=s.generation > 0, **guide)
 
         # 8. Inject the RL actor into the worst slot (it appears there next generation).
         inject = (cfg.inject_every > 0) & (s.generation % max(cfg.inject_every, 1) == 0) if N else False

@@ -24,6 +24,7 @@ def train(
     num_envs: Optional[int] = None,
     gens_per_chunk: Optional[int] = None,
     hp: tuple[str, ...] = (),
+    cfg: tuple[str, ...] = (),
     progress: bool = True,
     devices: Optional[int] = None,
     max_wall_s: Optional[float] = None,
@@ -47,6 +48,8 @@ def train(
         num_envs: RL exploration episodes per generation.
         gens_per_chunk: generations per compiled chunk; logging happens between chunks.
         hp: hyperparameter overrides such as theta=0.2 tau_ea=0.3 td3.gamma=0.999 cem.damp_init=1e-4.
+        cfg: structure overrides (any Config field) such as surrogate=critic_buffer policy_guide=true
+            hidden=64,64; mechanisms are switched on here (README, "Mechanisms").
         progress: show a progress bar.
         devices: split the seeds over this many devices (the first K JAX sees; with several hosts, of all hosts),
             each device running whole seeds; default: as many devices as split the seeds evenly (at most all).
@@ -89,6 +92,7 @@ def train(
                  if v is not None}
     if env_options:
         overrides["env_options"] = tuple(sorted(env_options.items()))
+    overrides.update(_parse_config(cfg))
     config, hparams = presets.make(algo, env, **overrides)
     hparams = replace_hparams(hparams, _parse_overrides(hp))
     out = out or os.path.join("runs", f"{algo}-{env}-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -111,6 +115,37 @@ def list_() -> None:
     from jerl import presets
     print("envs: " + ", ".join(envs.names()))
     print("algos: " + ", ".join(presets.names()))
+
+
+def _parse_config(items) -> dict:
+    """``field=value`` pairs for Config fields, each value read as its field's type."""
+    import dataclasses
+    from jerl.config import Config
+    defaults = {f.name: f.default for f in dataclasses.fields(Config)}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in defaults or key in ("env", "algo", "env_options"):
+            raise SystemExit(f"--cfg expects field=value with a Config field other than env, algo, env_options "
+                             f"(use their own flags), got {item!r}; fields: "
+                             f"{', '.join(k for k in defaults if k not in ('env', 'algo', 'env_options'))}")
+        d = defaults[key]
+        try:
+            if isinstance(d, bool):
+                if value.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                out[key] = value.lower() in ("true", "1")
+            elif isinstance(d, int):
+                out[key] = int(value)
+            elif isinstance(d, float):
+                out[key] = float(value)
+            elif isinstance(d, tuple):
+                out[key] = tuple(int(v) for v in value.split(",") if v)
+            else:
+                out[key] = value
+        except ValueError:
+            raise SystemExit(f"--cfg {key}: {value!r} is not a {type(d).__name__}") from None
+    return out
 
 
 def _parse_overrides(items) -> dict:

@@ -20,6 +20,7 @@ from jerl.learners.td3 import TD3Params
 ARCHITECTURES = ("shared", "private")
 EAS = ("cem", "none")
 SURROGATES = ("none", "critic_hstep", "critic_buffer", "pevfa_hstep", "pevfa_buffer")
+SURROGATE_USAGES = ("generation", "individual")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +43,9 @@ class Config:
     soft_update: bool = True         # genetic soft update of the RL actor toward the elite
     inject_every: int = 1            # generations between RL->population injections (0 = never)
     use_pevfa: bool = True           # ERL-Re2's PeVFA and representation loss (shared architecture)
+    policy_guide: bool = False       # Elite Policy Guide: the RL actor also imitates the elite (td3.guide_weight)
+    surrogate_usage: str = "generation"  # generation: a coin per generation (theta); individual: ask 2N, keep
+                                         # the surrogate's best N for the real evaluation (Buffer surrogates)
     # sizes
     hidden: tuple = (400, 300)
     critic_hidden: tuple = (400, 300)
@@ -166,7 +170,7 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
                  "visit_bins", "surrogate_check_every"):
         v = getattr(config, name)
         need(is_int(v) and v >= 0, name, v, "an integer >= 0")
-    for name in ("soft_update", "use_pevfa"):
+    for name in ("soft_update", "use_pevfa", "policy_guide"):
         need(isinstance(getattr(config, name), bool), name, getattr(config, name), "True or False")
     for name in ("hidden", "critic_hidden"):
         v = getattr(config, name)
@@ -188,6 +192,15 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
              "False unless architecture='shared' (a PeVFA reads linear heads)")
     if config.surrogate != "none":
         need(config.pop_size >= 1, "surrogate", config.surrogate, "'none' when there is no population")
+    need(config.surrogate_usage in SURROGATE_USAGES, "surrogate_usage", config.surrogate_usage,
+         f"one of {SURROGATE_USAGES}")
+    if config.surrogate_usage == "individual":
+        need(config.surrogate.endswith("_buffer"), "surrogate_usage", config.surrogate_usage,
+             "'generation' unless surrogate is critic_buffer or pevfa_buffer (Individual Control ranks 2N "
+             "candidates before any of them plays)")
+    if config.policy_guide:
+        need(config.learner == "td3" and config.pop_size > 0, "policy_guide", config.policy_guide,
+             "False unless learner='td3' with a population")
     if config.surrogate.startswith("pevfa"):
         need(config.use_pevfa, "surrogate", config.surrogate, "a critic_* surrogate unless use_pevfa=True "
              "(a PeVFA surrogate reads the PeVFA)")

@@ -18,6 +18,8 @@ from envs.registry import _REGISTRY
 from jerl import population, presets
 from jerl import train as jtrain
 from jerl.algorithm import ERL
+from jerl.mechanisms.injection import place_rl
+from jerl.replay import replay_sample
 
 # ---- a deterministic test-only task ------------------------------------------------------------------------------
 COUNTER = "jerl-test-counter"
@@ -604,3 +606,52 @@ def test_pevfa_surrogate_needs_the_pevfa():
     for _ in range(12):
         s, m = compiled.step(s)
     assert bool(m["used_surrogate"]) and np.isfinite(np.asarray(m["fitness"])).all()
+
+
+def test_individual_control_keeps_the_surrogates_best_half_for_the_real_evaluation():
+    config, hp = _warm_point(surrogate="critic_buffer", surrogate_usage="individual", surrogate_states=32)
+    compiled = Compiled(config, hp)
+    algo = compiled.algo
+    s = compiled.init(jax.random.PRNGKey(4), hp)
+    for _ in range(12):
+        s, m = compiled.step(s)
+    assert not bool(m["used_surrogate"]) and int(s.learner.updates) > 0   # the kept half plays real episodes
+    # The kept half is the best by the critic's buffer value among 2N candidates, recomputed here: CEM's update
+    # from exactly those samples (RL copy placed) and the real returns the step reports must be the step's.
+    key, k_ask, k_coin, *_ = jax.random.split(s.key, 6)
+    candidates = algo.cem_wide.ask(k_ask, s.ea)
+    states = replay_sample(s.buffer, k_coin, 32)["obs"]
+    q = jax.vmap(lambda g: jnp.mean(algo.learner.q_value(
+        s.learner, states, algo.arch.act(s.learner.shared, g, states))))(jax.vmap(algo.unravel)(candidates))
+    expected = candidates[np.argsort(-np.asarray(q), kind="stable")[:5]]
+    expected = place_rl(expected, population.flatten(s.learner.actor)[0], s.rl_slot)
+    nxt, m = compiled.step(s)
+    want = algo.cem.tell(expected, jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
+    np.testing.assert_allclose(np.asarray(nxt.ea.mean), np.asarray(want.mean), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(nxt.ea.var), np.asarray(want.var), rtol=1e-4, atol=1e-9)
+    with pytest.raises(ValueError, match="surrogate_usage"):
+        ERL(presets.make("evorainbow", "point", surrogate_usage="individual")[0])   # H-step cannot rank 2N
+
+
+def test_elite_policy_guide_pulls_the_actor_toward_the_elite():
+    from jerl.learners.td3 import losses as td3_losses
+    config, hp = _warm_point(policy_guide=True, soft_update=False)
+    algo = ERL(config)
+    s = algo.init(jax.random.PRNGKey(5), hp)
+    obs = jax.random.normal(jax.random.PRNGKey(6), (64, algo.env.spec.observation_size))
+    batch = {"obs": obs}
+    elite = algo.arch.init_genome(jax.random.PRNGKey(7))
+    loss = lambda w: td3_losses.guided_actor_loss(s.learner.actor, s.learner.shared, s.learner.critic, batch,
+                                                  algo.arch, algo.learner.critic, elite, w)
+    plain = td3_losses.actor_loss(s.learner.actor, s.learner.shared, s.learner.critic, batch, algo.arch,
+                                  algo.learner.critic)
+    diff = algo.arch.act(s.learner.shared, s.learner.actor, obs) - algo.arch.act(s.learner.shared, elite, obs)
+    np.testing.assert_allclose(loss(2.0), plain + 2.0 * np.mean(np.sum(np.asarray(diff) ** 2, -1)), rtol=1e-5)
+    np.testing.assert_allclose(loss(0.0), plain, rtol=1e-6)
+    compiled = Compiled(config, hp)
+    s = compiled.init(jax.random.PRNGKey(5), hp)
+    for _ in range(14):
+        s, m = compiled.step(s)
+    assert np.isfinite(float(m["actor_loss"])) and int(s.learner.updates) > 0
+    with pytest.raises(ValueError, match="policy_guide"):
+        ERL(presets.make("td3", "point", policy_guide=True)[0])

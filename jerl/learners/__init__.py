@@ -15,7 +15,8 @@ LEARNERS = ("td3", "sac", "dqn")
 def make_learner(config, arch):
     if config.learner == "td3":
         from jerl.learners.td3 import TD3
-        return TD3(arch, tuple(config.critic_hidden), config.batch_size, use_pevfa=config.use_pevfa)
+        return TD3(arch, tuple(config.critic_hidden), config.batch_size, use_pevfa=config.use_pevfa,
+                   policy_guide=config.policy_guide)
     if config.learner == "sac":
         from jerl.learners.sac import SAC
         return SAC(arch, tuple(config.critic_hidden), config.batch_size)

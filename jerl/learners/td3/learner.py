@@ -34,6 +34,7 @@ class TD3Params:
     max_grad_norm: float = 10.0
     actor_alpha: float = 1.0
     ea_actor_alpha: float = 1.0
+    guide_weight: float = 1.0       # Elite Policy Guide: weight of the imitation term (with TD3(policy_guide=True))
 
 
 @struct.dataclass
@@ -58,6 +59,7 @@ class TD3:
     policy_delay: int = 2
     use_pevfa: bool = False         # ERL-Re2's PeVFA + representation loss (shared architecture only)
     pevfa_embed: int = 64
+    policy_guide: bool = False      # Elite Policy Guide: the actor also imitates the population's elite
 
     def __post_init__(self):
         if self.use_pevfa and not self.arch.has_shared:
@@ -101,7 +103,8 @@ class TD3:
         return jnp.minimum(q1, q2)
 
     # ---- one gradient iteration ------------------------------------------------------------------------------
-    def update(self, state: TD3State, batch, key, policy_step: bool, hp: TD3Params, heads, ea_active):
+    def update(self, state: TD3State, batch, key, policy_step: bool, hp: TD3Params, heads, ea_active,
+               guide=None, guide_on=False):
         """One iteration of the release's loop: PeVFA, critic, then (if ``policy_step``, a static flag) actor,
         representation and all target networks. ``heads`` [K, ...] are the population's and RL's heads the PeVFA
         learns about."""
@@ -122,8 +125,13 @@ class TD3:
         metrics["critic_loss"] = c_loss
 
         def policy_update(state):
-            a_loss, g_actor = jax.value_and_grad(losses.actor_loss)(
-                state.actor, state.shared, state.critic, batch, self.arch, self.critic)
+            if self.policy_guide:
+                weight = hp.guide_weight * jnp.asarray(guide_on, jnp.float32)
+                a_loss, g_actor = jax.value_and_grad(losses.guided_actor_loss)(
+                    state.actor, state.shared, state.critic, batch, self.arch, self.critic, guide, weight)
+            else:
+                a_loss, g_actor = jax.value_and_grad(losses.actor_loss)(
+                    state.actor, state.shared, state.critic, batch, self.arch, self.critic)
             opt = dict(state.opt)
             new = {}
             if self.arch.has_shared:
@@ -156,9 +164,12 @@ class TD3:
 
     # ---- many iterations, a traced count ---------------------------------------------------------------------
     def train(self, state: TD3State, buffer: ReplayState, key, num_updates, hp: TD3Params, heads=None,
-              ea_active=False):
+              ea_active=False, guide=None, guide_on=False):
         """``num_updates`` gradient iterations (a traced count: as many as frames stored this generation).
-        Returns the state and the mean of each loss over the iterations (actor loss over policy steps)."""
+        Returns the state and the mean of each loss over the iterations (actor loss over policy steps).
+        ``guide``/``guide_on`` (with ``policy_guide``): the elite genome the actor imitates, and whether to."""
+        if self.policy_guide and guide is None:
+            guide, guide_on = state.actor, False
         if heads is None:
             heads = self.arch.head(state.actor)[None]
         ea_active = jnp.asarray(ea_active)
@@ -167,7 +178,7 @@ class TD3:
         def iteration(state, i, policy_step: bool):
             k_batch, k_update = jax.random.split(jax.random.fold_in(key, i))
             batch = replay_sample(buffer, k_batch, self.batch_size)
-            return self.update(state, batch, k_update, policy_step, hp, heads, ea_active)
+            return self.update(state, batch, k_update, policy_step, hp, heads, ea_active, guide, guide_on)
 
         def group(g, carry):
             # The release counts iterations from 0 in every call and trains the policy when i % D == 0. Running

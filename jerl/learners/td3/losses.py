@@ -27,6 +27,15 @@ def actor_loss(actor_params, shared, critic_params, batch, arch, critic):
     return -jnp.mean(q1)
 
 
+def guided_actor_loss(actor_params, shared, critic_params, batch, arch, critic, guide, weight):
+    """Elite Policy Guide (PGPS-style imitation): the TD3 actor loss plus
+    weight * mean ||pi_RL(s) - pi_elite(s)||^2, the elite's actions held fixed."""
+    obs = batch["obs"]
+    target = jax.lax.stop_gradient(arch.act(shared, guide, obs))
+    imitation = jnp.mean(jnp.sum((arch.act(shared, actor_params, obs) - target) ** 2, axis=-1))
+    return actor_loss(actor_params, shared, critic_params, batch, arch, critic) + weight * imitation
+
+
 def pevfa_loss(pevfa_params, state, head, batch, hp, arch, pevfa):
     """TD regression of Q(s, a, W) for one head W, bootstrapping with that head's own action (as the release:
     online representation, target PeVFA, no smoothing noise)."""
