@@ -26,6 +26,7 @@ from jerl import population
 from jerl.architectures import make_architecture
 from jerl.config import Config, HParams, validate
 from jerl.ea.cem import SepCEM
+from jerl.ea.ga import GA, BehaviourGA, layout_from_tree
 from jerl.learners import make_learner
 from jerl.mechanisms.influence import genetic_soft_update
 from jerl.mechanisms.injection import place_rl, worst_slot
@@ -78,7 +79,19 @@ class ERL:
         self.n_pop = config.pop_size
         self.n_explore = config.num_envs
         self.n_test = config.num_test_episodes
-        self.cem = SepCEM(self.genome_size, self.n_pop) if config.ea == "cem" else None
+        # The EA: init / ask / tell over flat genomes. CEM samples afresh every generation; the GAs keep a
+        # population (their elites first, the last slot never an elite: where the RL actor is injected).
+        self.ea = None
+        if config.ea == "cem":
+            self.ea = SepCEM(self.genome_size, self.n_pop)
+        elif config.ea == "ga":
+            self.ea = GA(self.genome_size, self.n_pop, layout=layout_from_tree(template))
+        elif config.ea == "bga":
+            if self.arch.name != "shared":
+                raise ValueError("config.ea = 'bga' is not allowed with architecture='private': the behaviour-"
+                                 "level GA recombines the action columns of linear heads (architecture='shared')")
+            self.ea = BehaviourGA(self.arch.hidden[-1], spec.action_size, self.n_pop)
+        self.cem = self.ea if config.ea == "cem" else None
         # Individual Control asks twice the population from the same distribution, then keeps the best half.
         self.cem_wide = (SepCEM(self.genome_size, 2 * self.n_pop)
                          if self.cem is not None and config.surrogate_usage == "individual" else None)
@@ -121,6 +134,11 @@ class ERL:
         if self.cem is not None:
             mean, _ = population.flatten(self.arch.init_genome(k_mean))   # a randomly initialised genome
             ea = self.cem.init(mean, hp.cem)
+        elif self.ea is not None:                                         # N randomly initialised genomes
+            k_pop, k_ga = jax.random.split(k_mean)
+            pop = jax.vmap(lambda k: population.flatten(self.arch.init_genome(k))[0])(
+                jax.random.split(k_pop, self.n_pop))
+            ea = self.ea.init(k_ga, pop, hp.ga)
         else:
             ea = ()
         zero = jnp.zeros((), jnp.int32)
@@ -149,7 +167,7 @@ class ERL:
                 pre = self._surrogate(s, jax.vmap(self.unravel)(candidates), None, source, "buffer", rl_hp, k_coin)
                 samples = candidates[jnp.argsort(-pre, stable=True)[:N]]
             else:
-                samples = self.cem.ask(k_ask, s.ea)
+                samples = self.ea.ask(k_ask, s.ea)
             samples = place_rl(samples, rl_flat, s.rl_slot)
             use_surrogate = (generation_control(k_coin, hp.theta)
                              if cfg.surrogate != "none" and cfg.surrogate_usage == "generation" else jnp.bool_(False))
@@ -207,7 +225,7 @@ class ERL:
         ea, elite, rl_is_elite, soft = s.ea, jnp.int32(-1), jnp.bool_(False), jnp.bool_(False)
         elite_genome, guide_on = None, False
         if N:
-            ea = self.cem.tell(samples, fitness, s.ea, hp.cem)
+            ea = self.ea.tell(samples, fitness, s.ea, hp.cem if self.cem is not None else hp.ga)
             elite = jnp.argmax(fitness).astype(jnp.int32)
             rl_is_elite = elite == s.rl_slot
             elite_genome = jax.tree.map(lambda x: x[elite], pop_genomes)
@@ -233,7 +251,10 @@ class ERL:
 
         # 8. Inject the RL actor into the worst slot (it appears there next generation).
         inject = (cfg.inject_every > 0) & (s.generation % max(cfg.inject_every, 1) == 0) if N else False
-        rl_slot = worst_slot(fitness, inject) if N else s.rl_slot
+        if N and self.cem is None:      # a GA's next population is reordered: its last slot is never an elite
+            rl_slot = jnp.where(inject, self.ea.injection_slot, -1).astype(jnp.int32)
+        else:
+            rl_slot = worst_slot(fitness, inject) if N else s.rl_slot
 
         test_returns = traj.returns[N + E:]
         nan = jnp.float32(jnp.nan)

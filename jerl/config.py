@@ -12,13 +12,14 @@ from typing import Any
 from flax import struct
 
 from jerl.ea.cem import CEMParams
+from jerl.ea.ga import GAParams
 from jerl.learners import LEARNERS
 from jerl.learners.dqn.learner import DQNParams
 from jerl.learners.sac.learner import SACParams
 from jerl.learners.td3 import TD3Params
 
 ARCHITECTURES = ("shared", "private")
-EAS = ("cem", "none")
+EAS = ("cem", "ga", "bga", "none")
 SURROGATES = ("none", "critic_hstep", "critic_buffer", "pevfa_hstep", "pevfa_buffer")
 SURROGATE_USAGES = ("generation", "individual")
 
@@ -95,6 +96,7 @@ class HParams:
     sac: SACParams = SACParams()
     dqn: DQNParams = DQNParams()
     cem: CEMParams = CEMParams()
+    ga: GAParams = GAParams()
     theta: float = 1.0               # probability of the REAL (full-episode) evaluation in a generation
     tau_ea: float = 0.0              # genetic soft update coefficient (0 = off)
     keep_fraction: float = 1.0       # Experience Filter: only the top fraction of the population (by fitness)
@@ -119,7 +121,8 @@ class HParams:
 
 _SCALARS = ("theta", "tau_ea", "keep_fraction")
 # Fields that are probabilities or rates, in any group.
-_UNIT_INTERVAL = ("theta", "tau_ea", "keep_fraction", "tau", "gamma", "damp_decay", "eps_start", "eps_end", "rms_decay")
+_UNIT_INTERVAL = ("theta", "tau_ea", "keep_fraction", "crossover_prob", "mutation_prob", "matrix_prob", "mut_frac",
+                  "super_mut_prob", "reset_prob", "unit_prob", "tau", "gamma", "damp_decay", "eps_start", "eps_end", "rms_decay")
 _POSITIVE = ("init_alpha",)          # a temperature starts at log(init_alpha)
 
 
@@ -181,8 +184,8 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
          "env_options", config.env_options, "a tuple of (name, value) pairs")
     need(config.batch_size <= config.buffer_size, "batch_size", config.batch_size,
          f"<= buffer_size ({config.buffer_size})")
-    if config.ea == "cem":
-        need(config.pop_size >= 2, "pop_size", config.pop_size, ">= 2 with ea='cem'")
+    if config.ea != "none":
+        need(config.pop_size >= 2, "pop_size", config.pop_size, f">= 2 with ea={config.ea!r}")
     else:
         need(config.pop_size == 0, "pop_size", config.pop_size, "0 when ea='none' (no population)")
     if config.use_pevfa:
@@ -195,6 +198,8 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
     need(config.surrogate_usage in SURROGATE_USAGES, "surrogate_usage", config.surrogate_usage,
          f"one of {SURROGATE_USAGES}")
     if config.surrogate_usage == "individual":
+        need(config.ea == "cem", "surrogate_usage", config.surrogate_usage,
+             "'generation' unless ea='cem' (Individual Control samples 2N candidates from CEM's distribution)")
         need(config.surrogate.endswith("_buffer"), "surrogate_usage", config.surrogate_usage,
              "'generation' unless surrogate is critic_buffer or pevfa_buffer (Individual Control ranks 2N "
              "candidates before any of them plays)")

@@ -99,7 +99,25 @@ def _evorainbow_exp(env):
                  use_pevfa=False, **({} if env in MAZE_TASKS else {"inject_every": 1})), hp)
 
 
+def _erl(env):
+    # ERL (Khadka & Tumer 2018): vanilla GA (SSNE) over whole actors, the RL actor copied into the population
+    # every 10 generations, shared replay, real evaluation. The original uses DDPG; jerl's ERL uses TD3, as the
+    # paper's ERL-family comparisons do for locomotion.
+    return dict(architecture="private", ea="ga", pop_size=10, surrogate="none", soft_update=False,
+                inject_every=10, use_pevfa=False), {}
+
+
+def _erl_re2(env):
+    # ERL-Re2 (Li et al. 2023): shared representation + linear heads, behaviour-level GA (crossover prob 0,
+    # mutation prob 0.9), PeVFA H-step surrogate with P(real) = 0.5, no genetic soft update (the spec's summary).
+    return (dict(architecture="shared", ea="bga", pop_size=5, surrogate="pevfa_hstep", soft_update=False,
+                 inject_every=1, use_pevfa=True),
+            {"theta": 0.5, "ga.crossover_prob": 0.0, "ga.mutation_prob": 0.9})
+
+
 PRESETS = {
+    "erl": _erl,
+    "erl-re2": _erl_re2,
     "td3": _td3,
     "sac": _sac,
     "dqn": _dqn,

@@ -655,3 +655,30 @@ def test_elite_policy_guide_pulls_the_actor_toward_the_elite():
     assert np.isfinite(float(m["actor_loss"])) and int(s.learner.updates) > 0
     with pytest.raises(ValueError, match="policy_guide"):
         ERL(presets.make("td3", "point", policy_guide=True)[0])
+
+
+@pytest.mark.parametrize("algo_name", ["erl", "erl-re2"])
+def test_ga_presets_keep_their_elite_and_inject_into_a_non_elite_slot(algo_name):
+    config, hp = presets.make(algo_name, "point", num_test_episodes=1)
+    compiled = Compiled(config, hp)
+    algo = compiled.algo
+    s = compiled.init(jax.random.PRNGKey(8), hp)
+    for g in range(14):
+        samples = place_rl(algo.ea.ask(None, s.ea), population.flatten(s.learner.actor)[0], s.rl_slot)
+        nxt, m = compiled.step(s)
+        if not np.all(np.asarray(m["fitness"]) == 0):          # the population has played (warm-up is over)
+            best = int(np.argmax(np.asarray(m["fitness"])))
+            # the GA's elite survives unchanged into slot 0 of the next population
+            np.testing.assert_array_equal(np.asarray(algo.ea.ask(None, nxt.ea))[0], np.asarray(samples[best]))
+            if int(nxt.rl_slot) >= 0:
+                assert int(nxt.rl_slot) == config.pop_size - 1
+        s = nxt
+    assert int(s.learner.updates) > 0 and int(s.generation) == 14
+    step = jax.jit(jax.vmap(algo.step))
+    states = jax.jit(jax.vmap(algo.init))(jax.random.split(jax.random.PRNGKey(0), 2),
+                                          jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * 2), hp))
+    states, m = step(states)
+    assert np.asarray(m["generation"]).tolist() == [0, 0]
+    with pytest.raises(ValueError, match="bga"):
+        ERL(presets.make("erl-re2", "point", architecture="private", use_pevfa=False,
+                         surrogate="none")[0])
