@@ -3,6 +3,9 @@ side in one process on whatever device JAX sees. Prints a table and writes JSON.
 
     python benchmarks/throughput.py --env ant --out benchmarks/results/throughput.json
     python benchmarks/throughput.py --quick          # small sizes, a minute on a CPU
+
+Each whole run is also timed as a plain Python loop over the jitted generation step (the ratio says what the
+chunked scan buys), and against its physical bound: the env-step latency and the update rate measured above.
 """
 from __future__ import annotations
 
@@ -23,7 +26,7 @@ import envs  # noqa: E402
 from jerl import presets  # noqa: E402
 from jerl.algorithm import ERL  # noqa: E402
 from jerl.replay import replay_add, replay_init  # noqa: E402
-from jerl.train import stack_hparams, train  # noqa: E402
+from jerl.train import make_train, stack_hparams, train  # noqa: E402
 
 
 def best_of(fn, repeats=3):
@@ -79,7 +82,7 @@ def td3_updates(env_name, algo, seeds_list, n_updates, config_overrides):
 
         def train_n(s, key):
             heads = None
-            if erl.learner.use_pevfa:
+            if erl.config.use_pevfa:
                 heads = jnp.stack([erl.arch.head(s.learner.actor)] * (config.pop_size + 1))
             learner, _ = erl.learner.train(s.learner, s.buffer, key, n_updates, erl.rl_hparams(s.hp), heads, True)
             return learner.critic
@@ -97,8 +100,70 @@ def full_run(env_name, algo, seeds, frames, config_overrides):
     gens = np.asarray(summary["generations"])
     return {"algo": algo, "seeds": seeds, "frames_per_seed": frames,
             "wall_s": summary["wall_s"], "first_chunk_s_incl_compile": summary["first_chunk_s_incl_compile"],
-            "frames_per_s_total": summary["frames_per_s"], "generations": gens.tolist(),
+            "frames_per_s_total": summary["frames_per_s"],
+            "frames_per_s_after_first_chunk": summary["frames_per_s_after_first_chunk"], "generations": gens.tolist(),
             "rl_return_mean": summary["rl_return_mean"]}
+
+
+def _compiled(fn, *args):
+    t = time.perf_counter()
+    exe = fn.lower(*args).compile()
+    return exe, time.perf_counter() - t
+
+
+def scan_loop(env_name, algo, seeds, frames, config_overrides):
+    """jerl's own program (``make_train``: chunks of a scanned, vmapped generation step), compiled ahead of time
+    so that the rate excludes compilation; no logging or checkpoints."""
+    config, hp = presets.make(algo, env_name, frames=frames, **config_overrides)
+    _, init, run_chunk = make_train(config)
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    states = init(keys, stack_hparams([hp] * seeds))
+    chunk, compile_s = _compiled(run_chunk, states)
+    t, chunks = time.perf_counter(), 0
+    while int(np.asarray(states.frames).min()) < frames:
+        states, m = chunk(states)
+        jax.block_until_ready(m)
+        chunks += 1
+    wall = time.perf_counter() - t
+    return {"wall_s": wall, "compile_s": compile_s, "chunks": chunks,
+            "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall}
+
+
+def plain_loop(env_name, algo, seeds, frames, config_overrides):
+    """The same algorithm as a plain Python loop over generations, each calling the jitted (vmapped) generation
+    step and waiting for it: what a straightforward port would do. Compile time is kept out of the rate."""
+    config, hp = presets.make(algo, env_name, frames=frames, **config_overrides)
+    erl = ERL(config)
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    states = jax.jit(jax.vmap(erl.init))(keys, stack_hparams([hp] * seeds))
+    step, compile_s = _compiled(jax.jit(jax.vmap(erl.step)), states)
+    frames_start = int(np.asarray(states.frames).sum())
+    t, gens = time.perf_counter(), 0
+    while int(np.asarray(states.frames).min()) < frames:
+        states, m = step(states)
+        jax.block_until_ready(m)
+        gens += 1
+    wall = time.perf_counter() - t
+    done = int(np.asarray(states.frames).sum()) - frames_start
+    return {"algo": algo, "seeds": seeds, "generations": gens, "wall_s": wall, "compile_s": compile_s,
+            "frames_per_s_total": done / wall if wall > 0 else float("nan")}
+
+
+def bound(run: dict, env_rows: list, update_rows: list, episode_length: int, batch: int) -> dict:
+    """The physical floor of a run measured in the same process: its generations times the episode length (every
+    generation's rollout runs until its longest episode ends; on Ant the RL and test episodes usually last the
+    full T) times the batched env-step latency at the nearest measured batch size, plus its gradient updates (one
+    per stored frame) over the learner's measured rate for that many seeds."""
+    step = min(env_rows, key=lambda r: abs(r["batch"] - batch))
+    upd = [r for r in update_rows if r["algo"] == run["algo"]]
+    if not upd:
+        return {}
+    upd = min(upd, key=lambda r: abs(r["seeds"] - run["seeds"]))
+    gens = max(run["generations"])
+    env_s = gens * episode_length * step["ms_per_batched_step"] / 1e3
+    learn_s = run["frames_per_seed"] / upd["updates_per_s_per_seed"]
+    return {"bound_s": env_s + learn_s, "bound_env_s": env_s, "bound_learner_s": learn_s,
+            "bound_batch_measured": step["batch"]}
 
 
 def main():
@@ -113,6 +178,7 @@ def main():
     p.add_argument("--run-seeds", type=int, default=3)
     p.add_argument("--algos", nargs="+", default=["td3", "evorainbow", "evorainbow-exp"])
     p.add_argument("--no-runs", action="store_true", help="skip the whole-run measurements")
+    p.add_argument("--no-plain", action="store_true", help="skip the plain-loop comparison")
     p.add_argument("--quick", action="store_true", help="tiny sizes for a smoke test on a CPU")
     p.add_argument("--out", default=None)
     a = p.parse_args()
@@ -146,12 +212,35 @@ def main():
     save()
     result["runs"] = []
     for algo in [] if a.no_runs else a.algos:
-        result["runs"].append(full_run(a.env, algo, a.run_seeds, a.run_frames, overrides))
+        r = full_run(a.env, algo, a.run_seeds, a.run_frames, overrides)
+        config, _ = presets.make(algo, a.env, **overrides)
+        erl = ERL(config)
+        r.update(bound(r, result["env_steps"], result["updates"], erl.env.spec.episode_length, erl.batch_size))
+        if not a.no_plain:
+            r["scan_loop"] = scan_loop(a.env, algo, a.run_seeds, a.run_frames, overrides)
+            r["plain_loop"] = plain_loop(a.env, algo, a.run_seeds, a.run_frames, overrides)
+        result["runs"].append(r)
         save()
-        r = result["runs"][-1]
-        print(f"run {r['algo']:<15} x{r['seeds']} seeds, {r['frames_per_seed']} frames: {r['wall_s']:.1f}s "
-              f"({r['frames_per_s_total']:,.0f} frames/s total; first chunk incl. compile "
-              f"{r['first_chunk_s_incl_compile']:.1f}s)", flush=True)
+        line = (f"run {r['algo']:<15} x{r['seeds']} seeds, {r['frames_per_seed']} frames: {r['wall_s']:.1f}s "
+                f"({r['frames_per_s_total']:,.0f} frames/s total; first chunk incl. compile "
+                f"{r['first_chunk_s_incl_compile']:.1f}s)")
+        if "bound_s" in r:
+            after = r["wall_s"] - r["first_chunk_s_incl_compile"]
+            line += f" | bound {r['bound_s']:.1f}s (env {r['bound_env_s']:.1f} + learner {r['bound_learner_s']:.1f})"
+        if "plain_loop" in r:
+            pl = r["plain_loop"]
+            line += f" | plain loop {pl['frames_per_s_total']:,.0f} frames/s"
+        print(line, flush=True)
+    if result["runs"]:
+        # Rates without compile on both sides (both compiled ahead of time), over the same run.
+        print("\n| algo | seeds | jerl frames/s | plain loop frames/s | jerl / plain | wall (s) | bound (s) | wall / bound |")
+        print("|---|---|---|---|---|---|---|---|")
+        for r in result["runs"]:
+            pl = r.get("plain_loop", {}).get("frames_per_s_total", float("nan"))
+            b = r.get("bound_s", float("nan"))
+            j = r.get("scan_loop", {}).get("frames_per_s_total", float("nan"))
+            print(f"| {r['algo']} | {r['seeds']} | {j:,.0f} | {pl:,.0f} | {j / pl:.2f} | {r['wall_s']:.1f} | "
+                  f"{b:.1f} | {r['wall_s'] / b:.2f} |")
     if a.out:
         print(f"wrote {a.out}")
 
