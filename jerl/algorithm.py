@@ -149,7 +149,10 @@ class ERL:
                      visits=jnp.zeros((2,) + self.visit_grid[3:], jnp.int32) if self.visit_grid else ())
 
     # ---- one generation ------------------------------------------------------------------------------------------
-    def step(self, s: State):
+    def step(self, s: State, active=True):
+        """One generation. ``active`` False (traced) plays no step and trains no update, so a run that has reached
+        its frame budget costs almost nothing while the others in its batch go on (the run loop discards the
+        result: see ``jerl.train.make_train``)."""
         cfg, hp = self.config, s.hp
         rl_hp = self.rl_hparams(hp)
         N, E, n_test = self.n_pop, self.n_explore, self.n_test
@@ -189,6 +192,7 @@ class ERL:
             groups.append((samples, jnp.where(check, T, 0)))
         flat_genomes = jnp.concatenate([g for g, _ in groups])
         limits = jnp.concatenate([jnp.full((g.shape[0],), lim, jnp.int32) for g, lim in groups])
+        limits = jnp.where(active, limits, 0)
         is_explorer = (jnp.arange(self.batch_size) >= N) & (jnp.arange(self.batch_size) < N + E)
         traj = rollout(self.env, self._policy(s, flat_genomes, warm), k_roll, limits, T, rl_hp.gamma)
 
@@ -239,7 +243,7 @@ class ERL:
 
         # 7. TD3: as many gradient iterations as frames played this generation.
         can_train = (buffer.size >= cfg.learning_starts) & (rl_frames >= cfg.warmup_frames)
-        n_updates = jnp.where(can_train, new_frames, 0)
+        n_updates = jnp.where(can_train & active, new_frames, 0)
         heads = None
         if N and cfg.use_pevfa:
             heads = jnp.concatenate([jax.vmap(self.arch.head)(pop_genomes),

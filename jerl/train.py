@@ -34,8 +34,8 @@ def make_train(config: Config):
     algo = ERL(config)
 
     def guarded_step(s: State, _):
-        new, metrics = algo.step(s)
         active = s.frames < config.frames
+        new, metrics = algo.step(s, active)
         new = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s)
         return new, {**metrics, "active": active}
 

@@ -391,9 +391,9 @@ def counter_vmapped(counter, counter_registered):
     traces = []
 
     class CountingERL(ERL):
-        def step(self, s):
+        def step(self, s, active=True):
             traces.append(1)
-            return super().step(s)
+            return super().step(s, active)
 
     mp = pytest.MonkeyPatch()
     mp.setattr(jtrain, "ERL", CountingERL)
@@ -682,3 +682,11 @@ def test_ga_presets_keep_their_elite_and_inject_into_a_non_elite_slot(algo_name)
     with pytest.raises(ValueError, match="bga"):
         ERL(presets.make("erl-re2", "point", architecture="private", use_pevfa=False,
                          surrogate="none")[0])
+
+
+def test_an_inactive_generation_plays_and_trains_nothing(point, point_run):
+    states, _ = point_run
+    s = states[-1]                                   # past warm-up: an active generation would play and train
+    new, m = jax.jit(point.algo.step)(s, jnp.bool_(False))
+    assert int(new.frames) == int(s.frames) and int(m["n_updates"]) == 0
+    assert int(new.learner.updates) == int(s.learner.updates) and int(new.buffer.size) == int(s.buffer.size)
