@@ -111,6 +111,16 @@ def _compiled(fn, *args):
     return exe, time.perf_counter() - t
 
 
+def _until_frames(fn, states, frames):
+    """Call ``fn`` (a compiled step or chunk) until every run has ``frames`` frames; (states, seconds, calls)."""
+    t, calls = time.perf_counter(), 0
+    while int(np.asarray(states.frames).min()) < frames:
+        states, m = fn(states)
+        jax.block_until_ready(m)
+        calls += 1
+    return states, time.perf_counter() - t, calls
+
+
 def scan_loop(env_name, algo, seeds, frames, config_overrides):
     """jerl's own program (``make_train``: chunks of a scanned, vmapped generation step), compiled ahead of time
     so that the rate excludes compilation; no logging or checkpoints."""
@@ -119,12 +129,7 @@ def scan_loop(env_name, algo, seeds, frames, config_overrides):
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     states = init(keys, stack_hparams([hp] * seeds))
     chunk, compile_s = _compiled(run_chunk, states)
-    t, chunks = time.perf_counter(), 0
-    while int(np.asarray(states.frames).min()) < frames:
-        states, m = chunk(states)
-        jax.block_until_ready(m)
-        chunks += 1
-    wall = time.perf_counter() - t
+    states, wall, chunks = _until_frames(chunk, states, frames)
     return {"wall_s": wall, "compile_s": compile_s, "chunks": chunks,
             "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall}
 
@@ -137,16 +142,9 @@ def plain_loop(env_name, algo, seeds, frames, config_overrides):
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     states = jax.jit(jax.vmap(erl.init))(keys, stack_hparams([hp] * seeds))
     step, compile_s = _compiled(jax.jit(jax.vmap(erl.step)), states)
-    frames_start = int(np.asarray(states.frames).sum())
-    t, gens = time.perf_counter(), 0
-    while int(np.asarray(states.frames).min()) < frames:
-        states, m = step(states)
-        jax.block_until_ready(m)
-        gens += 1
-    wall = time.perf_counter() - t
-    done = int(np.asarray(states.frames).sum()) - frames_start
+    states, wall, gens = _until_frames(step, states, frames)
     return {"algo": algo, "seeds": seeds, "generations": gens, "wall_s": wall, "compile_s": compile_s,
-            "frames_per_s_total": done / wall if wall > 0 else float("nan")}
+            "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall if wall > 0 else float("nan")}
 
 
 def bound(run: dict, env_rows: list, update_rows: list, episode_length: int, batch: int) -> dict:

@@ -91,7 +91,6 @@ class ERL:
                 raise ValueError("config.ea = 'bga' is not allowed with architecture='private': the behaviour-"
                                  "level GA recombines the action columns of linear heads (architecture='shared')")
             self.ea = BehaviourGA(self.arch.hidden[-1], spec.action_size, self.n_pop)
-        self.cem = self.ea if config.ea == "cem" else None
         # Individual Control asks twice the population from the same distribution, then keeps the best half.
         self.cem_wide = (SepCEM(self.genome_size, 2 * self.n_pop)
                          if self.cem is not None and config.surrogate_usage == "individual" else None)
@@ -107,6 +106,10 @@ class ERL:
         if rows > config.buffer_size:
             raise ValueError(f"config.buffer_size = {config.buffer_size} is too small: one generation can store "
                              f"up to {rows} rows (episode_length x (pop_size + num_envs))")
+
+    @property
+    def cem(self) -> SepCEM | None:
+        return self.ea if self.config.ea == "cem" else None
 
     @property
     def batch_size(self) -> int:
@@ -213,13 +216,10 @@ class ERL:
 
         # 4. Shared replay: every population and explorer frame is counted, and stored unless the Experience
         #    Filter keeps only the best individuals' (the RL explorers' frames are always stored).
-        rows, played = traj.transitions(N + E)
-        stored = played
-        if N:
-            member_kept = jnp.concatenate([top_k_mask(fitness, hp.keep_fraction), jnp.ones((E,), bool)])
-            stored = played & jnp.tile(member_kept, traj.valid.shape[0])
+        keep = jnp.concatenate([top_k_mask(fitness, hp.keep_fraction), jnp.ones((E,), bool)]) if N else None
+        rows, stored = traj.transitions(N + E, keep)
         buffer = replay_add(s.buffer, rows, stored)
-        new_frames = played.sum().astype(jnp.int32)
+        new_frames = traj.valid[:, :N + E].sum().astype(jnp.int32)
         rl_frames = s.rl_frames + (traj.valid & is_explorer[None, :]).sum().astype(jnp.int32)
 
         visits = self._count_visits(s.visits, traj) if self.visit_grid else s.visits
@@ -241,7 +241,7 @@ class ERL:
                          for name in ("actor", "actor_target") if hasattr(learner, name)}
                 learner = learner.replace(**moved)
 
-        # 7. TD3: as many gradient iterations as frames played this generation.
+        # 7. The RL learner: as many gradient iterations as frames played this generation.
         can_train = (buffer.size >= cfg.learning_starts) & (rl_frames >= cfg.warmup_frames)
         n_updates = jnp.where(can_train & active, new_frames, 0)
         heads = None

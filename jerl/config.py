@@ -12,7 +12,7 @@ from typing import Any
 from flax import struct
 
 from jerl.ea.cem import CEMParams
-from jerl.ea.ga import GAParams
+from jerl.ea.ga import PROB_FIELDS as GA_PROB_FIELDS, GAParams
 from jerl.learners import LEARNERS
 from jerl.learners.dqn.learner import DQNParams
 from jerl.learners.sac.learner import SACParams
@@ -121,8 +121,8 @@ class HParams:
 
 _SCALARS = ("theta", "tau_ea", "keep_fraction")
 # Fields that are probabilities or rates, in any group.
-_UNIT_INTERVAL = ("theta", "tau_ea", "keep_fraction", "crossover_prob", "mutation_prob", "matrix_prob", "mut_frac",
-                  "super_mut_prob", "reset_prob", "unit_prob", "tau", "gamma", "damp_decay", "eps_start", "eps_end", "rms_decay")
+_UNIT_INTERVAL = ("theta", "tau_ea", "keep_fraction", "tau", "gamma", "damp_decay", "eps_start", "eps_end",
+                  "rms_decay", *GA_PROB_FIELDS)
 _POSITIVE = ("init_alpha",)          # a temperature starts at log(init_alpha)
 
 

@@ -67,7 +67,7 @@ SMALL_TASKS = {
 
 
 def _td3(env):
-    return dict(architecture="private", ea="none", pop_size=0, surrogate="none", soft_update=False,
+    return dict(learner="td3", architecture="private", ea="none", pop_size=0, surrogate="none", soft_update=False,
                 inject_every=0, use_pevfa=False), {}
 
 
@@ -140,10 +140,7 @@ def make(algo: str, env: str, **config_overrides) -> tuple[Config, HParams]:
         if algo == "evorainbow-exp":
             raise ValueError("evorainbow-exp on MinAtar needs the private architecture with whole Q-networks as "
                              "genomes, which jerl's DQN does not offer yet: use evorainbow or dqn")
-        # td3 and sac keep their learner, and the step then says why it cannot run on discrete actions.
-        family = dict(MINATAR_DEFAULTS) if algo in ("evorainbow", "dqn") else {}
-    if env in MAZE_TASKS and algo == "td3":
-        family = {k: v for k, v in family.items() if k != "learner"}   # TD3 stays TD3; "sac" is SAC's preset
+        family = dict(MINATAR_DEFAULTS)
     fields = {**SMALL_TASKS.get(env, {}), **family, **fields, **config_overrides}
     config = Config(env=env, algo=algo, **fields)
     return config, replace_hparams(HParams(), hp_overrides)

@@ -31,12 +31,14 @@ class Trajectory:
     ended: jax.Array        # [B] bool: the episode terminated or was truncated inside the window
     final_obs: jax.Array    # [B, *obs] the observation after the last valid step (s_H for a surrogate)
 
-    def transitions(self, members: int) -> tuple[dict, jax.Array]:
-        """Rows [T*members, ...] of the first ``members`` members, and the mask of the rows that happened."""
+    def transitions(self, members: int, keep: jax.Array | None = None) -> tuple[dict, jax.Array]:
+        """Rows [T*members, ...] of the first ``members`` members, and the mask of the rows that happened (and, with
+        ``keep`` [members], belong to a member flagged there)."""
         flat = lambda x: x[:, :members].reshape((-1,) + x.shape[2:])
         rows = {"obs": flat(self.obs), "action": flat(self.action), "reward": flat(self.reward),
                 "next_obs": flat(self.next_obs), "terminated": flat(self.terminated)}
-        return rows, flat(self.valid)
+        mask = self.valid[:, :members] if keep is None else self.valid[:, :members] & keep[None, :]
+        return rows, mask.reshape(-1)
 
 
 Policy = Callable[[jax.Array, jax.Array], jax.Array]   # (obs [B, *obs], key) -> actions [B, A]

@@ -469,24 +469,24 @@ def learn(compiled, seed=0):
             float(np.mean([m["champion_test_return"] for m in last])), int(s.frames))
 
 
-def test_evorainbow_learns_point(point):
-    before, rl, champion, frames = learn(point)
-    print(f"evorainbow point: initial RL test return {before:.1f} -> RL {rl:.1f}, champion {champion:.1f} "
+def assert_learns(compiled, label, rl_above_zero=True):
+    before, rl, champion, frames = learn(compiled)
+    print(f"{label} point: initial RL test return {before:.1f} -> RL {rl:.1f}, champion {champion:.1f} "
           f"(last 5 generations) after {frames} frames")
     assert before < -40
-    assert rl > 0.0 and rl > before + 40
-    assert champion > before + 40
+    assert rl > before + 40 and champion > before + 40
+    if rl_above_zero:
+        assert rl > 0.0
+
+
+def test_evorainbow_learns_point(point):
+    assert_learns(point, "evorainbow")
 
 
 def test_evorainbow_exp_learns_point():
     config, hp = presets.make("evorainbow-exp", "point", num_test_episodes=2)
     assert config.architecture == "private" and config.surrogate == "none" and float(hp.theta) == 1.0
-    before, rl, champion, frames = learn(Compiled(config, hp))
-    print(f"evorainbow-exp point: initial RL test return {before:.1f} -> RL {rl:.1f}, champion {champion:.1f} "
-          f"(last 5 generations) after {frames} frames")
-    assert before < -40
-    assert rl > 0.0 and rl > before + 40
-    assert champion > before + 40
+    assert_learns(Compiled(config, hp), "evorainbow-exp")
 
 
 def test_evorainbow_exp_with_sac_learns_point():
@@ -494,11 +494,7 @@ def test_evorainbow_exp_with_sac_learns_point():
     config, hp = presets.make("evorainbow-exp", "point", num_test_episodes=2, learner="sac")
     compiled = Compiled(config, hp)
     assert not hasattr(compiled.init(jax.random.PRNGKey(0), hp).learner, "actor_target")
-    before, rl, champion, frames = learn(compiled)
-    print(f"evorainbow-exp + SAC point: initial RL test return {before:.1f} -> RL {rl:.1f}, champion "
-          f"{champion:.1f} (last 5 generations) after {frames} frames")
-    assert before < -40
-    assert rl > before + 40 and champion > before + 40
+    assert_learns(compiled, "evorainbow-exp + SAC", rl_above_zero=False)
 
 
 def test_visit_counts_cover_every_stored_step_and_no_wall():

@@ -20,39 +20,10 @@ from jerl.architectures import Private, Shared
 from jerl.learners.sac import SAC, SACParams, SACState, losses
 from jerl.replay import replay_add, replay_init, replay_sample
 from jerl.rollout import rollout
+from numpy_reference import RefAdam, assert_trees_close, np64, perturb, torso_fwd, trees_equal, twinq_fwd
 
 
 # ---- independent forward passes (xp = np or jnp) -------------------------------------------------------------
-
-def leaky_relu(x, xp):
-    return xp.where(x >= 0, x, 0.01 * x)
-
-
-def torso_fwd(p, x, act, xp):
-    """Linear -> LayerNorm(eps=1e-6) -> act per layer; p is a Torso's params dict."""
-    i = 0
-    while f"Linear_{i}" in p:
-        lin, ln = p[f"Linear_{i}"], p[f"LayerNorm_{i}"]
-        x = x @ xp.asarray(lin["kernel"]) + xp.asarray(lin["bias"])
-        mu = x.mean(-1, keepdims=True)
-        var = ((x - mu) ** 2).mean(-1, keepdims=True)
-        x = (x - mu) / xp.sqrt(var + 1e-6) * xp.asarray(ln["scale"]) + xp.asarray(ln["bias"])
-        x = act(x)
-        i += 1
-    return x
-
-
-def twinq_fwd(critic, obs, action, xp):
-    """The twin's parameters are stacked on a leading axis of 2 (one batched network)."""
-    x = xp.concatenate([obs, action], axis=-1)
-    qs = []
-    for k in range(2):
-        p = jax.tree.map(lambda v: v[k], critic["params"]["twin"])
-        h = torso_fwd(p["Torso_0"], x, lambda z: leaky_relu(z, xp), xp)
-        out = p["Linear_0"]
-        qs.append((h @ xp.asarray(out["kernel"]) + xp.asarray(out["bias"]))[..., 0])
-    return qs
-
 
 def policy_fwd(shared_arch, shared, actor, log_std_head, obs, xp):
     """Pre-tanh mean and clipped log-std; a shared-architecture genome is a head on the shared torso, a private one
@@ -79,51 +50,8 @@ def ref_sample(mean, log_std, eps, xp, sech=False):
     return a, xp.sum(log_normal - log_det, axis=-1)
 
 
-def np64(tree):
-    return jax.tree.map(lambda x: np.asarray(x, np.float64), tree)
-
-
 def f32(tree):
     return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), tree)
-
-
-class RefAdam:
-    """optax.chain(clip_by_global_norm(c), scale_by_adam(eps=1e-8)) then p - lr * u, over one parameter tree."""
-
-    def __init__(self, params):
-        self.m = jax.tree.map(lambda p: np.zeros(np.shape(p)), params)
-        self.v = jax.tree.map(lambda p: np.zeros(np.shape(p)), params)
-        self.t = 0
-
-    def step(self, params, grads, lr, max_norm, b1=0.9, b2=0.999, eps=1e-8):
-        g = np64(grads)
-        norm = np.sqrt(sum(np.sum(x ** 2) for x in jax.tree.leaves(g)))
-        if not norm < max_norm:
-            g = jax.tree.map(lambda x: x / norm * max_norm, g)
-        self.t += 1
-        self.m = jax.tree.map(lambda m, x: b1 * m + (1 - b1) * x, self.m, g)
-        self.v = jax.tree.map(lambda v, x: b2 * v + (1 - b2) * x ** 2, self.v, g)
-        mhat = jax.tree.map(lambda m: m / (1 - b1 ** self.t), self.m)
-        vhat = jax.tree.map(lambda v: v / (1 - b2 ** self.t), self.v)
-        return jax.tree.map(lambda p, m, v: np.asarray(p, np.float64) - lr * m / (np.sqrt(v) + eps),
-                            params, mhat, vhat)
-
-
-def assert_trees_close(a, b, rtol=1e-5, atol=1e-6):
-    assert jax.tree.structure(a) == jax.tree.structure(b)
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
-
-
-def trees_equal(a, b):
-    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
-    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
-
-
-def perturb(tree, key, scale):
-    leaves, treedef = jax.tree.flatten(tree)
-    keys = jax.random.split(key, len(leaves))
-    return jax.tree.unflatten(treedef, [x + scale * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
 
 
 # ---- fixtures ------------------------------------------------------------------------------------------------
@@ -344,18 +272,18 @@ def test_update_is_sac_by_hand(arch):
         c_loss, g = c_grad(r["critic"], r["critic_target"], sh, r["shared"], r["actor"], r["log_std"],
                            r["log_alpha"], batch, eps_c, 0.9)
         clipped |= np.sqrt(sum(np.sum(np.asarray(x) ** 2) for x in jax.tree.leaves(g))) > 0.5
-        ref["critic"] = adam["critic"].step(ref["critic"], g, 0.02, 0.5)
+        ref["critic"] = adam["critic"].step(ref["critic"], g, 0.02, 0.5)[0]
         (a_loss, logp), (g_actor, g_log_std, g_shared) = a_grad(
             r["actor"], r["log_std"], r["shared"], f32(ref["critic"]), sh, r["log_alpha"], batch, eps_a)
-        ref["actor"] = adam["actor"].step(ref["actor"], g_actor, 0.01, 0.5)
-        ref["log_std"] = adam["log_std"].step(ref["log_std"], g_log_std, 0.01, 0.5)
+        ref["actor"] = adam["actor"].step(ref["actor"], g_actor, 0.01, 0.5)[0]
+        ref["log_std"] = adam["log_std"].step(ref["log_std"], g_log_std, 0.01, 0.5)[0]
         if sh:
-            ref["shared"] = adam["shared"].step(ref["shared"], g_shared, 0.03, 0.5)
+            ref["shared"] = adam["shared"].step(ref["shared"], g_shared, 0.03, 0.5)[0]
         # temperature: d/d log_alpha of -mean(alpha (log pi + target)) with target = -0.7 * ACT
         logp = np.asarray(logp, np.float64)
         g_alpha = -np.exp(ref["log_alpha"]) * np.mean(logp - 0.7 * ACT)
         t_loss = -np.exp(ref["log_alpha"]) * np.mean(logp - 0.7 * ACT)
-        ref["log_alpha"] = adam["log_alpha"].step(ref["log_alpha"], g_alpha, 0.05, 0.5)
+        ref["log_alpha"] = adam["log_alpha"].step(ref["log_alpha"], g_alpha, 0.05, 0.5)[0]
         for online in ("critic", "shared"):
             ref[online + "_target"] = jax.tree.map(lambda t, o: t + 0.1 * (o - t), ref[online + "_target"],
                                                    ref[online])

@@ -21,27 +21,10 @@ from jerl.config import HParams, replace_hparams
 from jerl.learners.td3 import TD3, TD3Params, losses
 from jerl.replay import replay_add, replay_init, replay_sample
 from jerl.rollout import rollout
+from numpy_reference import RefAdam, assert_trees_close, np64, perturb, torso_fwd, trees_equal, twinq_fwd
 
 
 # ---- independent forward passes (xp = np or jnp) -------------------------------------------------------------
-
-def leaky_relu(x, xp):
-    return xp.where(x >= 0, x, 0.01 * x)
-
-
-def torso_fwd(p, x, act, xp):
-    """Linear -> LayerNorm(eps=1e-6) -> act per layer; p is a Torso's params dict."""
-    i = 0
-    while f"Linear_{i}" in p:
-        lin, ln = p[f"Linear_{i}"], p[f"LayerNorm_{i}"]
-        x = x @ xp.asarray(lin["kernel"]) + xp.asarray(lin["bias"])
-        mu = x.mean(-1, keepdims=True)
-        var = ((x - mu) ** 2).mean(-1, keepdims=True)
-        x = (x - mu) / xp.sqrt(var + 1e-6) * xp.asarray(ln["scale"]) + xp.asarray(ln["bias"])
-        x = act(x)
-        i += 1
-    return x
-
 
 def actor_fwd(genome, obs, xp):
     """Private actor: tanh torso, linear head [W; b], tanh."""
@@ -56,22 +39,6 @@ def shared_actor_fwd(shared, head, obs, xp):
     return xp.tanh(h @ head[:-1] + head[-1])
 
 
-def twinq_fwd(critic, obs, action, xp):
-    """The twin's parameters are stacked on a leading axis of 2 (one batched network)."""
-    x = xp.concatenate([obs, action], axis=-1)
-    qs = []
-    for k in range(2):
-        p = jax.tree.map(lambda v: v[k], critic["params"]["twin"])
-        h = torso_fwd(p["Torso_0"], x, lambda z: leaky_relu(z, xp), xp)
-        out = p["Linear_0"]
-        qs.append((h @ xp.asarray(out["kernel"]) + xp.asarray(out["bias"]))[..., 0])
-    return qs
-
-
-def np64(tree):
-    return jax.tree.map(lambda x: np.asarray(x, np.float64), tree)
-
-
 def np_critic_loss(critic, critic_t, actor_t, batch, gamma, noise=0.0):
     b = np64(batch)
     next_a = np.clip(actor_fwd(np64(actor_t), b["next_obs"], np) + noise, -1.0, 1.0)
@@ -79,45 +46,6 @@ def np_critic_loss(critic, critic_t, actor_t, batch, gamma, noise=0.0):
     y = b["reward"] + gamma * (1.0 - b["terminated"]) * np.minimum(q1t, q2t)
     q1, q2 = twinq_fwd(np64(critic), b["obs"], b["action"], np)
     return np.mean((q1 - y) ** 2) + np.mean((q2 - y) ** 2), y
-
-
-class RefAdam:
-    """optax.chain(clip_by_global_norm(c), scale_by_adam(eps=1e-8)) then p - lr * u, over one parameter tree."""
-
-    def __init__(self, params):
-        self.m = jax.tree.map(lambda p: np.zeros(np.shape(p)), params)
-        self.v = jax.tree.map(lambda p: np.zeros(np.shape(p)), params)
-        self.t = 0
-
-    def step(self, params, grads, lr, max_norm, b1=0.9, b2=0.999, eps=1e-8):
-        g = np64(grads)
-        norm = np.sqrt(sum(np.sum(x ** 2) for x in jax.tree.leaves(g)))
-        if not norm < max_norm:
-            g = jax.tree.map(lambda x: x / norm * max_norm, g)
-        self.t += 1
-        self.m = jax.tree.map(lambda m, x: b1 * m + (1 - b1) * x, self.m, g)
-        self.v = jax.tree.map(lambda v, x: b2 * v + (1 - b2) * x ** 2, self.v, g)
-        mhat = jax.tree.map(lambda m: m / (1 - b1 ** self.t), self.m)
-        vhat = jax.tree.map(lambda v: v / (1 - b2 ** self.t), self.v)
-        return jax.tree.map(lambda p, m, v: np.asarray(p, np.float64) - lr * m / (np.sqrt(v) + eps),
-                            params, mhat, vhat), norm
-
-
-def assert_trees_close(a, b, rtol=1e-5, atol=1e-6):
-    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
-    assert jax.tree.structure(a) == jax.tree.structure(b)
-    for x, y in zip(la, lb):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
-
-
-def trees_equal(a, b):
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
-
-
-def perturb(tree, key, scale):
-    leaves, treedef = jax.tree.flatten(tree)
-    keys = jax.random.split(key, len(leaves))
-    return jax.tree.unflatten(treedef, [x + scale * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
 
 
 # ---- fixtures ------------------------------------------------------------------------------------------------

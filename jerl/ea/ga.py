@@ -250,7 +250,7 @@ class GAParams:
     weight_limit: float = 1e6        # mutated entries are clipped to +-weight_limit
 
 
-_PROB_FIELDS = ("crossover_prob", "mutation_prob", "matrix_prob", "mut_frac", "super_mut_prob", "reset_prob",
+PROB_FIELDS = ("crossover_prob", "mutation_prob", "matrix_prob", "mut_frac", "super_mut_prob", "reset_prob",
                 "unit_prob")
 _NONNEG_FIELDS = ("mut_strength", "super_mut_strength", "reset_std")
 
@@ -341,7 +341,7 @@ class GA:
                 return np.asarray(getattr(params, name), np.float64)
             except (TypeError, jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
                 return None
-        for name in _PROB_FIELDS:
+        for name in PROB_FIELDS:
             v = concrete(name)
             if v is not None and not np.all((v >= 0) & (v <= 1)):
                 raise ValueError(f"GAParams.{name} must be in [0, 1], got {v}")

@@ -24,8 +24,9 @@ from flax import struct
 
 from jerl.learners.dqn import losses
 from jerl.learners.dqn.networks import ConvTorso
+from jerl.learners.iterate import mean_over_updates
 from jerl.networks import apply_head, init_head
-from jerl.replay import ReplayState, replay_sample
+from jerl.replay import ReplayState
 
 
 @struct.dataclass
@@ -178,13 +179,5 @@ class DQN:
         state and the mean loss over the updates (0 when there were none). ``heads`` and ``ea_active`` are
         accepted for the contract TD3.train has (EvoRainbow's PeVFA); plain DQN does not use them."""
         del heads, ea_active
-
-        def body(i, carry):
-            state, total = carry
-            k_batch, k_update = jax.random.split(jax.random.fold_in(key, i))
-            batch = replay_sample(buffer, k_batch, self.batch_size)
-            state, m = self.update(state, batch, k_update, hp)
-            return state, total + m["q_loss"]
-
-        state, total = jax.lax.fori_loop(0, num_updates, body, (state, jnp.zeros((), jnp.float32)))
-        return state, {"q_loss": total / jnp.maximum(num_updates, 1).astype(jnp.float32)}
+        return mean_over_updates(lambda st, batch, k: self.update(st, batch, k, hp), state, buffer, key,
+                                 num_updates, self.batch_size, {"q_loss": jnp.zeros((), jnp.float32)})

@@ -38,11 +38,12 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jerl.learners.iterate import mean_over_updates
 from jerl.learners.optim import _adam_step, _optimizer
 from jerl.learners.sac import losses
 from jerl.networks import TwinQ, init_head
 from jerl.population import blend
-from jerl.replay import ReplayState, replay_sample
+from jerl.replay import ReplayState
 
 METRICS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "entropy")
 
@@ -169,15 +170,6 @@ class SAC:
         ``entropy`` the actor step's estimate -mean log pi. ``heads`` and ``ea_active`` (TD3's PeVFA inputs) are
         accepted for the same call signature and ignored."""
         del heads, ea_active
-
-        def iteration(i, carry):
-            state, sums = carry
-            k_batch, k_update = jax.random.split(jax.random.fold_in(key, i))
-            batch = replay_sample(buffer, k_batch, self.batch_size)
-            state, m = self.update(state, batch, k_update, hp)
-            return state, jax.tree.map(jnp.add, sums, m)
-
         zero = {k: jnp.zeros((), jnp.float32) for k in METRICS}
-        state, sums = jax.lax.fori_loop(0, num_updates, iteration, (state, zero))
-        n = jnp.maximum(num_updates, 1).astype(jnp.float32)
-        return state, {k: v / n for k, v in sums.items()}
+        return mean_over_updates(lambda st, batch, k: self.update(st, batch, k, hp), state, buffer, key,
+                                 num_updates, self.batch_size, zero)
