@@ -373,9 +373,11 @@ class GA:
         """The current population [pop, num_params] (the key is unused; SepCEM's signature)."""
         return state.population
 
-    def tell(self, population: jax.Array, fitness: jax.Array, state: GAState, params: GAParams) -> GAState:
+    def tell(self, population: jax.Array, fitness: jax.Array, state: GAState, params: GAParams,
+             context: Any = None) -> GAState:
         """Next generation from the evaluated ``population`` (which may differ from state.population where the
-        step overwrote a slot) and its ``fitness`` (higher is better)."""
+        step overwrote a slot) and its ``fitness`` (higher is better). ``context`` is passed to ``child``
+        (a subclass's operators may need more than the genomes, e.g. PD-GA's critic and visited states)."""
         if population.shape != (self.pop_size, self.num_params):
             raise ValueError(f"population must have shape ({self.pop_size}, {self.num_params}), "
                              f"got {population.shape}")
@@ -385,12 +387,17 @@ class GA:
         key, plan = keys[0], self.plan(keys[1], fitness, params)
 
         def child(kc, km, base, donor, cross, mutate):
-            x = population[base]
-            x = jnp.where(cross, self.crossover(kc, x, population[donor]), x)
-            return jnp.where(mutate, self.mutate(km, x, params), x)
+            return self.child(kc, km, base, donor, cross, mutate, population, fitness, params, context)
 
         new = jax.vmap(child)(keys[2::2], keys[3::2], plan.base, plan.donor, plan.cross, plan.mutate)
         return GAState(population=new, key=key, generation=state.generation + 1)
+
+    def child(self, kc, km, base, donor, cross, mutate, population, fitness, params: GAParams, context):
+        """One slot of the next generation: parent ``base``, crossed with ``donor`` where ``cross``, then
+        mutated where ``mutate`` (the flags and indices come from ``plan``)."""
+        x = population[base]
+        x = jnp.where(cross, self.crossover(kc, x, population[donor]), x)
+        return jnp.where(mutate, self.mutate(km, x, params), x)
 
     def replace(self, state: GAState, index, genome: jax.Array) -> GAState:
         """``state.population[index] = genome`` (index may be traced; a negative index changes nothing)."""

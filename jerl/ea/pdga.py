@@ -74,20 +74,18 @@ class PDGA(GA):
              context: PDContext | None = None) -> GAState:
         if context is None:
             raise ValueError("PD-GA's tell needs a PDContext (the policy, the critic and the individuals' states)")
-        keys = jax.random.split(state.key, 2 + 2 * self.pop_size)
-        key, plan = keys[0], self.plan(keys[1], fitness, params)
+        return super().tell(population, fitness, state, params, context)
 
-        def child(kc, km, base, donor, cross, mutate):
-            x = population[base]
-            x = jnp.where(cross, self.distill(kc, base, donor, population, fitness, context, params), x)
-            states = jnp.where(cross, jnp.concatenate([context.states[base], context.states[donor]]),
-                               jnp.concatenate([context.states[base], context.states[base]]))
-            valid = jnp.where(cross, jnp.concatenate([context.valid[base], context.valid[donor]]),
-                              jnp.concatenate([context.valid[base], context.valid[base]]))
-            return jnp.where(mutate, self.proximal_mutation(km, x, states, valid, context.act, params), x)
-
-        new = jax.vmap(child)(keys[2::2], keys[3::2], plan.base, plan.donor, plan.cross, plan.mutate)
-        return GAState(population=new, key=key, generation=state.generation + 1)
+    def child(self, kc, km, base, donor, cross, mutate, population, fitness, params: GAParams,
+              context: PDContext):
+        """Distillation in place of crossover; the proximal mutation's sensitivities are measured on the
+        states the child's parents visited."""
+        x = population[base]
+        x = jnp.where(cross, self.distill(kc, base, donor, population, fitness, context, params), x)
+        donor_or_self = jnp.where(cross, donor, base)
+        states = jnp.concatenate([context.states[base], context.states[donor_or_self]])
+        valid = jnp.concatenate([context.valid[base], context.valid[donor_or_self]])
+        return jnp.where(mutate, self.proximal_mutation(km, x, states, valid, context.act, params), x)
 
     def distill(self, key, a, b, population, fitness, context: PDContext, params: GAParams) -> jax.Array:
         """Q-filtered distillation of parents ``a`` and ``b`` (indices) into a copy of the less fit one."""
