@@ -175,6 +175,8 @@ def main():
     p.add_argument("--run-frames", type=int, default=30_000)
     p.add_argument("--run-seeds", type=int, default=3)
     p.add_argument("--algos", nargs="+", default=["td3", "evorainbow", "evorainbow-exp"])
+    p.add_argument("--run-algos", nargs="+", default=None,
+                   help="algorithms timed as whole runs (default: --algos; each costs three compiles)")
     p.add_argument("--no-runs", action="store_true", help="skip the whole-run measurements")
     p.add_argument("--no-plain", action="store_true", help="skip the plain-loop comparison")
     p.add_argument("--quick", action="store_true", help="tiny sizes for a smoke test on a CPU")
@@ -209,7 +211,7 @@ def main():
               f"{r['updates_per_s_total']:>9,.0f} total", flush=True)
     save()
     result["runs"] = []
-    for algo in [] if a.no_runs else a.algos:
+    for algo in [] if a.no_runs else (a.run_algos or a.algos):
         r = full_run(a.env, algo, a.run_seeds, a.run_frames, overrides)
         config, _ = presets.make(algo, a.env, **overrides)
         erl = ERL(config)
@@ -237,8 +239,9 @@ def main():
             pl = r.get("plain_loop", {}).get("frames_per_s_total", float("nan"))
             b = r.get("bound_s", float("nan"))
             j = r.get("scan_loop", {}).get("frames_per_s_total", float("nan"))
-            print(f"| {r['algo']} | {r['seeds']} | {j:,.0f} | {pl:,.0f} | {j / pl:.2f} | {r['wall_s']:.1f} | "
-                  f"{b:.1f} | {r['wall_s'] / b:.2f} |")
+            wall = r.get("scan_loop", {}).get("wall_s", r["wall_s"])      # without compile where measured so
+            print(f"| {r['algo']} | {r['seeds']} | {j:,.0f} | {pl:,.0f} | {j / pl:.2f} | {wall:.1f} | "
+                  f"{b:.1f} | {wall / b:.2f} |")
     if a.out:
         print(f"wrote {a.out}")
 
