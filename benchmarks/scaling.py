@@ -9,6 +9,12 @@ Each device count is its own program and is compiled in its run's first chunk, s
 frames/s after the first chunk (``frames/s``, which needs a run of several chunks); ``with compile`` is the
 whole run's. On a CPU with fake devices every "device" shares the same cores, so ``--quick`` there checks that the
 harness works, not how jerl scales.
+
+``--axis population`` and ``--axis seeds`` measure one device instead: the wall time per generation and the
+frames/s against the population size (one run per size) or against the number of vmapped seeds:
+
+    python benchmarks/scaling.py --axis population --values 5 10 50 200 1000 --out benchmarks/results/pop.json
+    python benchmarks/scaling.py --axis seeds --values 1 5 20 64 --out benchmarks/results/seeds.json
 """
 from __future__ import annotations
 
@@ -30,11 +36,29 @@ def measure(algo, env, n_devices, runs_per_device, frames, overrides):
     config, hp = presets.make(algo, env, frames=frames, **overrides)
     n_runs = n_devices * runs_per_device
     _, s = train(config, hp, list(range(n_runs)), out_dir=None, progress=None, devices=n_devices)
-    return {"devices": n_devices, "runs": n_runs, "frames_per_run": frames,
+    gens_after = max(s["generations"]) - config.gens_per_chunk
+    return {"devices": n_devices, "runs": n_runs, "frames_per_run": frames, "pop_size": config.pop_size,
             "frames_per_s": s["frames_per_s_after_first_chunk"],
             "frames_per_s_per_device": s["frames_per_s_after_first_chunk"] / n_devices,
             "frames_per_s_incl_compile": s["frames_per_s"], "wall_s": s["wall_s"],
-            "first_chunk_s_incl_compile": s["first_chunk_s_incl_compile"], "generations": s["generations"]}
+            "first_chunk_s_incl_compile": s["first_chunk_s_incl_compile"], "generations": s["generations"],
+            "s_per_generation": ((s["wall_s"] - s["first_chunk_s_incl_compile"]) / gens_after
+                                 if gens_after > 0 else float("nan"))}
+
+
+def one_device_rows(a, overrides, result, save):
+    """Population size or vmapped seeds against wall time per generation, on one device."""
+    name = {"population": "pop_size", "seeds": "seeds"}[a.axis]
+    print(f"{name:>8} {'frames/s':>12} {'s / generation':>14} {'generations':>11} {'1st chunk s':>11}", flush=True)
+    for v in a.values:
+        extra = dict(overrides, pop_size=v) if a.axis == "population" else overrides
+        runs = v if a.axis == "seeds" else a.runs_per_device
+        row = measure(a.algo, a.env, 1, runs, a.frames, extra)
+        row[name] = v
+        result["rows"].append(row)
+        print(f"{v:>8} {row['frames_per_s']:>12,.0f} {row['s_per_generation']:>14.3f} "
+              f"{max(row['generations']):>11} {row['first_chunk_s_incl_compile']:>11.1f}", flush=True)
+        save()
 
 
 def main():
@@ -44,6 +68,11 @@ def main():
     p.add_argument("--backend", default=None)
     p.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4, 8],
                    help="device counts to measure; those above what JAX sees are skipped")
+    p.add_argument("--axis", choices=["devices", "population", "seeds"], default="devices",
+                   help="what to vary: devices (weak scaling, --devices), or on one device the population size or "
+                        "the number of vmapped seeds (--values)")
+    p.add_argument("--values", type=int, nargs="+", default=None,
+                   help="population sizes or seed counts for --axis population / seeds")
     p.add_argument("--runs-per-device", type=int, default=4)
     p.add_argument("--frames", type=int, default=30_000, help="frames per run")
     p.add_argument("--gens-per-chunk", type=int, default=None)
@@ -60,6 +89,10 @@ def main():
     if a.quick:
         overrides["num_test_episodes"] = 2
 
+    if a.axis != "devices" and not a.values:
+        p.error(f"--axis {a.axis} needs --values (the population sizes or seed counts to measure)")
+    if a.values and min(a.values) < 1:
+        p.error(f"--values must be >= 1, got {a.values}")
     available = len(jax.devices())
     counts = [n for n in a.devices if 1 <= n <= available]
     skipped = [n for n in a.devices if n not in counts]
@@ -69,6 +102,21 @@ def main():
               "cpu_count": os.cpu_count(), "env": a.env, "algo": a.algo, "backend": a.backend,
               "runs_per_device": a.runs_per_device, "frames_per_run": a.frames, "skipped_device_counts": skipped,
               "rows": []}
+    result["axis"] = a.axis
+
+    def save():
+        if a.out:
+            os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
+            with open(a.out, "w") as f:
+                json.dump(result, f, indent=2)
+
+    if a.axis != "devices":
+        print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}; {a.algo} on {a.env}, "
+              f"{a.frames} frames per run, varying {a.axis}", flush=True)
+        one_device_rows(a, overrides, result, save)
+        if a.out:
+            print(f"wrote {a.out}")
+        return
     print(f"device: {device.device_kind} ({device.platform}) x{available}, jax {jax.__version__}; "
           f"{a.algo} on {a.env}, {a.runs_per_device} run(s) per device, {a.frames} frames each"
           + (f"; skipped {skipped} (not that many devices)" if skipped else ""), flush=True)
@@ -83,10 +131,7 @@ def main():
         print(f"{n:>7} {row['runs']:>5} {row['frames_per_s']:>12,.0f} {row['frames_per_s_per_device']:>11,.0f} "
               f"{row['speedup']:>8.2f}x {row['efficiency']:>10.0%} {row['frames_per_s_incl_compile']:>12,.0f} "
               f"{row['first_chunk_s_incl_compile']:>11.1f}", flush=True)
-        if a.out:
-            os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
-            with open(a.out, "w") as f:
-                json.dump(result, f, indent=2)
+        save()
     if a.out:
         print(f"wrote {a.out}")
 
