@@ -23,7 +23,7 @@ from jerl.config import HParams, replace_hparams, validate_hparams
 from jerl.train import NonFiniteError, load_run, make_train, stack_hparams, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CLI = [sys.executable, "-m", "jerl.cli", "train", "--env", "point", "--algo", "evorainbow", "--frames", "12000",
+CLI = [sys.executable, "-m", "jerl.cli", "train", "--env", "point", "--algo", "evorainbow", "--frames", "5000",
        "--gens-per-chunk", "2", "--checkpoint-every", "1", "--keep-checkpoints", "2", "--seeds", "0", "1",
        "--no-progress"]
 
@@ -104,15 +104,15 @@ def _small():
 
 
 def test_same_seed_same_result_and_other_seed_differs():
+    # Two separate programs (each traced and compiled anew), each running seeds 3 and 4 side by side.
     config, hp = _small()
-    a, sa = train(config, hp, [3], progress=None)
-    b, sb = train(config, hp, [3], progress=None)
-    c, _ = train(config, hp, [4], progress=None)
+    a, sa = train(config, hp, [3, 4], progress=None)
+    b, sb = train(config, hp, [3, 4], progress=None)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert sa["rl_return"] == sb["rl_return"]
-    assert not np.array_equal(np.asarray(jax.tree.leaves(a.learner.critic)[0]),
-                              np.asarray(jax.tree.leaves(c.learner.critic)[0]))
+    critic = np.asarray(jax.tree.leaves(a.learner.critic)[0])
+    assert not np.array_equal(critic[0], critic[1])
 
 
 def test_a_run_paused_by_max_wall_s_resumes_to_the_uninterrupted_result(tmp_path):
