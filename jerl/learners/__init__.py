@@ -5,6 +5,8 @@ what it needs from an RL agent:
     train(state, buffer, key, n, hp, heads, ea_active) -> (state, mean losses)   n: a traced update count
     explore(state, obs, key, hp, frames) -> actions     the RL actor's exploration policy (frames: RL frames so far)
     q_value(state, obs, action) -> [B]          the critic the fitness surrogate bootstraps with
+    observe(state, explorer_returns) -> state   optional: told the explorers' returns after each rollout (CERL's
+                                                portfolio allocates its explorers with it)
 
 Learners are imported lazily so that a run pays only for its own."""
 from __future__ import annotations
