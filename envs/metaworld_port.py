@@ -47,6 +47,7 @@ from flax import struct
 
 from envs.base import Env, EnvSpec
 from envs.classic import check_episode_length
+from envs.registry import register
 
 FRAME_SKIP = 5
 ACTION_SCALE = 1.0 / 100
@@ -336,12 +337,17 @@ class PushBack(SawyerMJX):
                                target_pos=jnp.asarray(target, jnp.float32))
         return state, obs
 
+    def with_physics(self, state, qpos, qvel, mocap_pos, mocap_quat, ctrl, qacc_warmstart):
+        """``state`` (from ``reset_to``) moved to another physics state, e.g. CPU Meta-World's (the fidelity check)."""
+        d = self.data_from(qpos, qvel, mocap_pos, mocap_quat, ctrl, qacc_warmstart)
+        return self.state_from(d, state.obj_init_pos, state.target_pos)
+
+    info_keys = ("success", "near_object", "grasp_reward", "in_place_reward", "obj_to_target", "tcp_to_obj")
+
     def _reset(self, key):
         state, obs = self.reset_to(self.sample_rand_vec(key))
         zero = jnp.zeros((), jnp.float32)
-        info = {k: zero for k in ("success", "near_object", "grasp_reward", "in_place_reward", "obj_to_target",
-                                  "tcp_to_obj")}
-        return state, obs, info
+        return state, obs, {k: zero for k in self.info_keys}
 
     # ---- step -------------------------------------------------------------------------------------------------
     def _step(self, state, action):
@@ -404,7 +410,19 @@ TASKS = {"push-back": PushBack}
 
 
 def make(task: str, **options) -> SawyerMJX:
-    """``make("push-back", episode_length=500, goal_observable=True, walls=True)``. Not in ``envs.make`` yet."""
+    """``make("push-back", episode_length=500, goal_observable=True, walls=True)``; the same task is
+    ``envs.make("metaworld-push-back", ...)``."""
     if task not in TASKS:
         raise ValueError(f"unknown Meta-World task {task!r}: ported so far: {', '.join(sorted(TASKS))}")
     return TASKS[task](**options)
+
+
+def _factory(task: str):
+    def factory(**options) -> SawyerMJX:
+        return make(task, **options)
+    return factory
+
+
+# Listed by ``envs.names()`` whether or not metaworld is installed; building one without it raises ImportError.
+for _task in TASKS:
+    register(f"metaworld-{_task}")(_factory(_task))

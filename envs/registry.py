@@ -30,5 +30,6 @@ def make(name: str, **options) -> Env:
 
 
 def _load_all():
-    # Importing the task modules registers them; heavy imports (brax, mujoco) stay lazy inside the factories.
-    from envs import antmaze, classic, locomotion, maze, minatar  # noqa: F401
+    # Importing the task modules registers them; heavy imports (brax, mujoco) stay lazy inside the factories, and
+    # the Meta-World tasks need the metaworld package only when one is built (its XMLs), not to be listed.
+    from envs import antmaze, classic, locomotion, maze, metaworld_port, minatar  # noqa: F401

@@ -6,6 +6,7 @@ whose outputs every conformance test reads from a cache.
 from __future__ import annotations
 
 import functools
+import importlib.util
 
 import jax
 import jax.numpy as jnp
@@ -44,13 +45,19 @@ def rollout(name: str):
 
 # Continuous-control tasks; MinAtar's discrete games have their own tests (tests/test_minatar.py).
 DISCRETE = {"breakout", "asterix", "freeway", "space-invaders"}
-NAMES = [n for n in envs.names() if n not in DISCRETE]
+# The Meta-World tasks are listed everywhere but built only where the metaworld package (their XMLs) is installed:
+# the conformance tests below cover them there and skip them elsewhere (CI does not install it).
+METAWORLD = {n for n in envs.names() if n.startswith("metaworld-")}
+HAVE_METAWORLD = importlib.util.find_spec("metaworld") is not None
+NAMES = [pytest.param(n, marks=pytest.mark.skipif(not HAVE_METAWORLD, reason="metaworld is not installed"))
+         if n in METAWORLD else n for n in envs.names() if n not in DISCRETE]
 
 
 def test_registry_lists_all_tasks():
-    assert set(envs.names()) - DISCRETE == {"ant", "halfcheetah", "hopper", "humanoid", "walker2d", "swimmer", "pendulum", "point",
-                          "trap-maze", "wall-task", "large-maze", "ant-maze"}
-    assert DISCRETE <= set(envs.names())
+    assert set(envs.names()) - DISCRETE - METAWORLD == {
+        "ant", "halfcheetah", "hopper", "humanoid", "walker2d", "swimmer", "pendulum", "point", "trap-maze",
+        "wall-task", "large-maze", "ant-maze"}
+    assert DISCRETE <= set(envs.names()) and "metaworld-push-back" in METAWORLD
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -158,7 +165,7 @@ def test_swimmer_obs_and_no_termination():
 def test_unknown_env_lists_valid_names():
     with pytest.raises(ValueError) as e:
         envs.make("nope")
-    for name in NAMES:
+    for name in set(envs.names()) - DISCRETE:
         assert name in str(e.value)
 
 

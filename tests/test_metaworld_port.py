@@ -1,15 +1,30 @@
-"""The first Meta-World task on MJX (envs/metaworld_port.py, push-back). Needs the metaworld package for its XMLs
-(``pip install --no-deps metaworld==3.1.1``): skipped where it is not installed (the CI machine); the fidelity
-check against CPU Meta-World is not automated yet (issue 7)."""
+"""The Meta-World tasks on MJX (envs/metaworld_port.py). Building one needs the metaworld package for its XMLs
+(``pip install --no-deps metaworld==3.1.1``): those tests are skipped where it is not installed (the CI machine).
+The registry listing and the ImportError are checked everywhere. On a CPU run them with
+``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` (about 100x faster for this model)."""
+import importlib.util
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("metaworld")
-from envs import metaworld_port as mw  # noqa: E402
+import envs
+from envs import metaworld_port as mw
+
+needs_metaworld = pytest.mark.skipif(importlib.util.find_spec("metaworld") is None,
+                                     reason="metaworld is not installed (pip install --no-deps metaworld==3.1.1)")
 
 
+def test_listed_without_metaworld_and_a_clear_import_error(monkeypatch):
+    assert "metaworld-push-back" in envs.names()
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "metaworld" else real(name, *a))
+    with pytest.raises(ImportError, match=r"pip install --no-deps metaworld==3\.1\.1"):
+        envs.make("metaworld-push-back")
+
+
+@needs_metaworld
 def test_push_back_resets_and_steps_under_jit_and_vmap():
     env = mw.make("push-back")
     assert env.spec.observation_shape == (39,) and env.spec.action_size == 4 and env.spec.episode_length == 500
