@@ -55,7 +55,6 @@ MOCAP_QUAT = (1.0, 0.0, 1.0, 0.0)            # set every step by SawyerXYZEnv.se
 WELD_DATA = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 5.0)   # SawyerMocapBase.reset_mocap_welds
 HAND_SPACE = ((-0.525, 0.348, -0.0525), (0.525, 1.025, 0.7))           # SawyerXYZEnv._HAND_SPACE (obs clipping)
 OBS_OBJ_MAX_LEN = 14
-OBJ_BIT, PARTNER_BIT = 1, 1
 
 
 def metaworld_asset_dir() -> Path:
@@ -95,27 +94,57 @@ def quat_from_matrix_xyzw(mat):
     return q / jnp.linalg.norm(q)
 
 
+def rect_prism_tolerance(curr, zero, one):
+    """``reward_utils.rect_prism_tolerance``: 1 at corner ``one``, 0 at ``zero``, trilinear inside, 1 outside."""
+    lo, hi = jnp.minimum(zero, one), jnp.maximum(zero, one)
+    inside = jnp.all((lo <= curr) & (curr <= hi))
+    diff = one - zero
+    return jnp.where(inside, jnp.prod((curr - zero) / jnp.where(diff == 0, 1.0, diff)), 1.0)
+
+
 @struct.dataclass
 class MetaWorldState:
     data: object             # mjx.Data
     prev_obs: jax.Array      # (18,) the previous step's hand/gripper/object block (frame stacking)
     obj_init_pos: jax.Array  # (3,)
     target_pos: jax.Array    # (3,)
+    body_pos: jax.Array      # (len(moved_bodies), 3): model.body_pos of the bodies the task moves at reset
+
+
+_HAND_RESETS: dict = {}      # the deterministic hand reset, per task and model variant (it costs ~15 s to compile)
 
 
 class SawyerMJX(Env):
-    """What every Meta-World task shares: the model, mocap control, the observation. Subclasses give the XML, the
-    object geoms and their contact partners, the reset randomisation and the reward."""
+    """What every Meta-World task shares: the model, mocap control, the observation, the time limit.
+
+    A task gives, as class attributes: ``xml`` (under metaworld's ``assets``), the hand box and ``hand_init_pos``,
+    ``goal_low``/``goal_high`` (the goal space the observation is clipped to), ``obj_low``/``obj_high`` (the random
+    vector is U(obj_low + goal_low, obj_high + goal_high), as ``_random_reset_space``), ``obj_pos``/``obj_quat``
+    (which frame Meta-World's ``_get_pos_objects``/``_get_quat_objects`` read: ``("geom"|"body"|"site", name)``),
+    ``contacts`` (the geom pairs that may touch, see ``_filter_contacts``), ``boxes`` (mesh colliders replaced by
+    their bounding box), ``moved_bodies`` (bodies whose ``body_pos`` the reset rewrites), and the methods
+    ``reset_to(rand_vec)`` and ``evaluate(d, action, obs, state) -> (reward, info)``; optionally ``too_close``
+    (Meta-World's re-draw condition on the random vector).
+
+    Geom references: a geom name; ``"body:NAME"`` for every collidable geom in body NAME's subtree; ``"NAME#k"``
+    for the k-th geom (in compiled order) of body NAME's subtree, for Meta-World's many unnamed geoms.
+    """
 
     xml: str
     name: str
-    hand_low: tuple
-    hand_high: tuple
-    hand_init_pos: tuple
-    object_geoms: tuple = ()       # geoms that keep their contacts ...
-    partner_geoms: tuple = ()      # ... with these (named geoms, or ``body:NAME`` for a body's unnamed geoms)
+    hand_low: tuple = (-0.5, 0.40, 0.05)
+    hand_high: tuple = (0.5, 1.0, 0.5)
+    hand_init_pos: tuple = (0.0, 0.6, 0.2)
+    obj_low: tuple
+    obj_high: tuple
     goal_low: tuple
     goal_high: tuple
+    obj_pos: tuple = ("geom", "objGeom")
+    obj_quat: tuple = ("geom", "objGeom")
+    contacts: tuple = ()
+    boxes: tuple = ()
+    moved_bodies: tuple = ()
+    info_keys = ("success", "near_object", "grasp_reward", "in_place_reward", "obj_to_target", "tcp_to_obj")
 
     def __init__(self, episode_length: int = 500, goal_observable: bool = True, solver_iterations: int | None = None,
                  ls_iterations: int | None = None, hand_reset: str = "mjx"):
@@ -129,7 +158,7 @@ class SawyerMJX(Env):
             raise ValueError(f"hand_reset must be 'mjx' or 'c', got {hand_reset!r}")
         path = metaworld_asset_dir() / self.xml
         # Meta-World's XML with its weld patched, the contact filter and optional solver settings.
-        mj_model = mujoco.MjModel.from_xml_path(str(path))
+        mj_model = self._load(path)
         self._patch_welds(mj_model)
         self._filter_contacts(mj_model)
         if solver_iterations is not None:
@@ -139,18 +168,22 @@ class SawyerMJX(Env):
         self.mj_model = mj_model
         self.model = mjx.put_model(mj_model, impl="jax")
         self._data0 = mjx.make_data(self.model)
-        if hand_reset == "mjx":
-            self._reset_state = self._hand_reset_mjx()
-        else:   # MuJoCo's C engine on Meta-World's unfiltered model: fast to build, but MuJoCo >= 4 moves the arm
-            ref = mujoco.MjModel.from_xml_path(str(path))   # differently from Meta-World's pinned 3.3.0 (see notes)
-            self._patch_welds(ref)
-            self._reset_state = self._hand_reset(ref)
-        ids = lambda kind, names: np.array([mujoco.mj_name2id(mj_model, kind, n) for n in names])
-        B, G, S = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_GEOM, mujoco.mjtObj.mjOBJ_SITE
-        self._hand, self._rclaw, self._lclaw, self._rpad, self._lpad = ids(
-            B, ["hand", "rightclaw", "leftclaw", "rightpad", "leftpad"])
-        self._ree, self._lee = ids(S, ["rightEndEffector", "leftEndEffector"])
-        self._obj_geom = int(ids(G, ["objGeom"])[0])
+        self._id = lambda kind, n: self._name2id(mj_model, kind, n)
+        self._hand, self._rclaw, self._lclaw, self._rpad, self._lpad = (
+            self._id("body", n) for n in ("hand", "rightclaw", "leftclaw", "rightpad", "leftpad"))
+        self._ree, self._lee = self._id("site", "rightEndEffector"), self._id("site", "leftEndEffector")
+        self._moved = np.array([self._id("body", b) for b in self.moved_bodies], np.int32)
+        key = (type(self), self.contacts, solver_iterations, ls_iterations, hand_reset)
+        if key not in _HAND_RESETS:
+            if hand_reset == "mjx":
+                _HAND_RESETS[key] = self._hand_reset_mjx()
+            else:   # MuJoCo's C engine on Meta-World's unfiltered model: fast to build, but MuJoCo >= 4 moves the
+                ref = mujoco.MjModel.from_xml_path(str(path))   # arm differently from the pinned 3.3.0 (see notes)
+                self._patch_welds(ref)
+                _HAND_RESETS[key] = self._hand_reset_c(ref)
+        self._reset_state = _HAND_RESETS[key]
+        r = self._reset_state
+        self.init_tcp = jnp.asarray((r["site_xpos"][self._ree] + r["site_xpos"][self._lee]) / 2, jnp.float32)
         lo = np.concatenate([HAND_SPACE[0], [-1.0], np.full(OBS_OBJ_MAX_LEN, -np.inf)])
         hi = np.concatenate([HAND_SPACE[1], [1.0], np.full(OBS_OBJ_MAX_LEN, np.inf)])
         glo, ghi = (self.goal_low, self.goal_high) if self.goal_observable else ((0.0,) * 3, (0.0,) * 3)
@@ -158,36 +191,69 @@ class SawyerMJX(Env):
         self._obs_high = jnp.asarray(np.concatenate([hi, hi, ghi]), jnp.float32)
         self._mocap_low = jnp.asarray(self.hand_low, jnp.float32)
         self._mocap_high = jnp.asarray(self.hand_high, jnp.float32)
+        self._rand_low = jnp.asarray(self.obj_low + self.goal_low, jnp.float32)
+        self._rand_high = jnp.asarray(self.obj_high + self.goal_high, jnp.float32)
         self.spec = EnvSpec(self.name, (39,), 4, episode_length)
 
     # ---- model ------------------------------------------------------------------------------------------------
+    def _load(self, path):
+        return self._mujoco.MjModel.from_xml_path(str(path))
+
+    def _name2id(self, m, kind, name):
+        obj = {"body": self._mujoco.mjtObj.mjOBJ_BODY, "geom": self._mujoco.mjtObj.mjOBJ_GEOM,
+               "site": self._mujoco.mjtObj.mjOBJ_SITE, "joint": self._mujoco.mjtObj.mjOBJ_JOINT}[kind]
+        i = self._mujoco.mj_name2id(m, obj, name)
+        if i < 0:
+            raise ValueError(f"{self.name}: no {kind} {name!r} in {self.xml}")
+        return int(i)
+
     def _patch_welds(self, m):
         for i in range(m.neq):
             if m.eq_type[i] == self._mujoco.mjtEq.mjEQ_WELD:
                 m.eq_data[i, :len(WELD_DATA)] = WELD_DATA   # MuJoCo >= 3.4 has 12 eq_data fields, Meta-World sets 11
 
-    def _geom_ids(self, m, names):
-        mujoco, out = self._mujoco, []
-        for n in names:
-            if n.startswith("body:"):
-                b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n[5:])
-                out += [g for g in range(m.ngeom) if m.geom_bodyid[g] == b and (m.geom_contype[g] or m.geom_conaffinity[g])]
+    def _subtree_geoms(self, m, body_name):
+        root = self._name2id(m, "body", body_name)
+
+        def under(b):
+            while b > 0 and b != root:
+                b = m.body_parentid[b]
+            return b == root
+        return [g for g in range(m.ngeom) if under(m.geom_bodyid[g])]
+
+    def _geom_ids(self, m, refs):
+        out = []
+        for ref in (refs,) if isinstance(refs, str) else refs:
+            if ref.startswith("body:"):
+                out += [g for g in self._subtree_geoms(m, ref[5:]) if m.geom_contype[g] or m.geom_conaffinity[g]]
+            elif "#" in ref:
+                body, k = ref.split("#")
+                out.append(self._subtree_geoms(m, body)[int(k)])
             else:
-                g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
-                if g < 0:
-                    raise ValueError(f"{self.name}: no geom {n!r} in {self.xml}")
-                out.append(g)
+                out.append(self._name2id(m, "geom", ref))
         return out
 
     def _filter_contacts(self, m):
-        """Only object-partner pairs stay candidates: objects collide on OBJ_BIT, partners accept it, and nothing
-        else has a bit (MJX evaluates every candidate pair every step)."""
-        obj, partners = self._geom_ids(m, self.object_geoms), self._geom_ids(m, self.partner_geoms)
+        """Only the task's ``contacts`` stay candidate pairs (MJX evaluates every candidate pair every step). Each
+        geom that takes part gets a bit of its own as contype and its partners' bits as conaffinity, so a pair
+        collides iff it is listed (MuJoCo's test is ``ct1 & ca2 or ct2 & ca1``); friction, solref and solimp still
+        mix from the two geoms as in Meta-World. At most 30 geoms."""
+        partners: dict[int, set] = {}
+        for a, b in self.contacts:
+            for g in self._geom_ids(m, a):
+                for h in self._geom_ids(m, b):
+                    partners.setdefault(g, set()).add(h)
+                    partners.setdefault(h, set()).add(g)
+        if len(partners) > 30:
+            raise ValueError(f"{self.name}: {len(partners)} geoms in contact pairs, at most 30 fit the bit masks")
+        bit = {g: 1 << i for i, g in enumerate(sorted(partners))}
         m.geom_contype[:] = 0
         m.geom_conaffinity[:] = 0
-        m.geom_contype[obj] = OBJ_BIT
-        m.geom_conaffinity[partners] = PARTNER_BIT
-        self._inflate_margins(m, obj + partners)
+        for g, ps in partners.items():
+            m.geom_contype[g] = bit[g]
+            m.geom_conaffinity[g] = sum(bit[h] for h in ps)
+        self._inflate_margins(m, list(partners))
+        self._boxify(m, [g for g in self._geom_ids(m, self.boxes) if g in partners])
 
     def _inflate_margins(self, m, geoms):
         """MJX's box-box (face clipping) keeps only penetrating points, so a contact margin never acts; MuJoCo
@@ -202,7 +268,29 @@ class SawyerMJX(Env):
                 m.geom_rbound[g] = float(np.linalg.norm(m.geom_size[g]))
                 m.geom_margin[g] = 0.0
 
-    def _hand_reset(self, m):
+    def _boxify(self, m, geoms):
+        """Mesh colliders replaced by the box that bounds their vertices (in the geom frame). The Sawyer's
+        gripper-base mesh has 6693 vertices, far too many for MJX's convex collider; its hull fills 0.63 of that
+        box, so the box is a little fatter than the gripper (a deliberate difference; masses are kept)."""
+        mujoco = self._mujoco
+        for g in geoms:
+            if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+                raise ValueError(f"{self.name}: geom {g} in ``boxes`` is not a mesh")
+            mesh = m.geom_dataid[g]
+            a, n = m.mesh_vertadr[mesh], m.mesh_vertnum[mesh]
+            vert = m.mesh_vert[a:a + n]
+            lo, hi = vert.min(0), vert.max(0)
+            center, half = (lo + hi) / 2, (hi - lo) / 2
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, m.geom_quat[g])
+            m.geom_pos[g] += rot.reshape(3, 3) @ center
+            m.geom_type[g] = mujoco.mjtGeom.mjGEOM_BOX
+            m.geom_dataid[g] = -1
+            m.geom_size[g] = half
+            m.geom_aabb[g] = np.concatenate([np.zeros(3), half])
+            m.geom_rbound[g] = float(np.linalg.norm(half))
+
+    def _hand_reset_c(self, m):
         """``SawyerXYZEnv._reset_hand`` from ``mj_resetData``: 50 times (mocap at hand_init_pos, ctrl (-1, 1), 5 steps).
         Deterministic, so done once here with MuJoCo's C engine."""
         mujoco = self._mujoco
@@ -214,18 +302,12 @@ class SawyerMJX(Env):
             d.ctrl[:] = (-1.0, 1.0)
             mujoco.mj_step(m, d, nstep=FRAME_SKIP)
             mujoco.mj_rnePostConstraint(m, d)
-        tcp = (d.site("rightEndEffector").xpos + d.site("leftEndEffector").xpos) / 2
-        self.init_tcp = jnp.asarray(tcp, jnp.float32)
-        return {
-            "qpos": np.array(d.qpos), "qvel": np.array(d.qvel), "mocap_pos": np.array(d.mocap_pos),
-            "mocap_quat": np.array(d.mocap_quat), "ctrl": np.array(d.ctrl),
-            "qacc_warmstart": np.array(d.qacc_warmstart), "obj_geom_pos": np.array(d.geom("objGeom").xpos),
-            "obj_body_pos": np.array(d.body("obj").xpos),
-        }
+        return {k: np.array(getattr(d, k), np.float64) for k in _RESET_FIELDS}
 
     def _hand_reset_mjx(self):
         """The same hand reset on MJX (once, jitted): MJX's arm dynamics match MuJoCo 3.3.0's, which Meta-World
-        pins, to float32 precision, while MuJoCo 4's C engine ends the reset with the arm joints 7e-3 rad away."""
+        pins, to float32 precision, while MuJoCo 4's C engine ends the reset with the arm joints 7e-3 rad away.
+        Positions are read without a forward, as Meta-World reads them right after do_simulation."""
         mjx, model = self._mjx, self.model
         hand = jnp.asarray(self.hand_init_pos, jnp.float32)[None]
         quat = jnp.asarray(MOCAP_QUAT, jnp.float32)[None]
@@ -235,82 +317,33 @@ class SawyerMJX(Env):
             return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), d, None, FRAME_SKIP)[0], None
 
         d = jax.jit(lambda d: jax.lax.scan(one, d, None, 50)[0])(self._data0)
-        # Read without a forward, as Meta-World reads them right after do_simulation.
-        obj_body = self._mujoco.mj_name2id(self.mj_model, self._mujoco.mjtObj.mjOBJ_BODY, "obj")
-        obj_geom = self._mujoco.mj_name2id(self.mj_model, self._mujoco.mjtObj.mjOBJ_GEOM, "objGeom")
-        ree, lee = (self._mujoco.mj_name2id(self.mj_model, self._mujoco.mjtObj.mjOBJ_SITE, n)
-                    for n in ("rightEndEffector", "leftEndEffector"))
-        self.init_tcp = (d.site_xpos[ree] + d.site_xpos[lee]) / 2
-        f = lambda x: np.asarray(x, np.float64)
-        return {"qpos": f(d.qpos), "qvel": f(d.qvel), "mocap_pos": f(d.mocap_pos), "mocap_quat": f(d.mocap_quat),
-                "ctrl": f(d.ctrl), "qacc_warmstart": f(d.qacc_warmstart), "obj_geom_pos": f(d.geom_xpos[obj_geom]),
-                "obj_body_pos": f(d.xpos[obj_body])}
+        return {k: np.asarray(getattr(d, k), np.float64) for k in _RESET_FIELDS}
 
-    def data_from(self, qpos, qvel, mocap_pos, mocap_quat, ctrl, qacc_warmstart):
+    def model_at(self, body_pos):
+        """The MJX model with the task's moved bodies at ``body_pos`` (vmaps: each episode has its own)."""
+        if len(self._moved) == 0:
+            return self.model
+        return self.model.replace(body_pos=self.model.body_pos.at[self._moved].set(body_pos))
+
+    def data_from(self, qpos, qvel, mocap_pos, mocap_quat, ctrl, qacc_warmstart, body_pos=None):
         """An ``mjx.Data`` at this physics state, forwarded (Meta-World's ``set_state`` ends with ``mj_forward``)."""
         f = lambda x: jnp.asarray(x, jnp.float32)
         d = self._data0.replace(qpos=f(qpos), qvel=f(qvel), mocap_pos=f(mocap_pos), mocap_quat=f(mocap_quat),
                                 ctrl=f(ctrl), qacc_warmstart=f(qacc_warmstart))
-        return self._mjx.forward(self.model, d)
+        return self._mjx.forward(self.model_at(self._body_pos(body_pos)), d)
 
-    # ---- control and observation ------------------------------------------------------------------------------
-    def _simulate(self, d, action):
-        """``set_xyz_action`` + ``do_simulation([a3, -a3], 5)`` + the ``mj_forward`` before the observation."""
-        mocap = jnp.clip(d.mocap_pos + action[:3] * ACTION_SCALE, self._mocap_low, self._mocap_high)
-        quat = jnp.broadcast_to(jnp.asarray(MOCAP_QUAT, jnp.float32), d.mocap_quat.shape)
-        d = d.replace(mocap_pos=mocap, mocap_quat=quat, ctrl=jnp.stack([action[3], -action[3]]))
-        d = jax.lax.scan(lambda d, _: (self._mjx.step(self.model, d), None), d, None, FRAME_SKIP)[0]
-        # mjx.step leaves positions computed from the qpos before integration; Meta-World reads them after an
-        # mj_forward, and positions are all its observation and reward use.
-        return self._mjx.kinematics(self.model, d)
-
-    def tcp_center(self, d):
-        return (d.site_xpos[self._ree] + d.site_xpos[self._lee]) / 2
-
-    def _curr_obs(self, d):
-        hand = d.xpos[self._hand]
-        grip = jnp.clip(jnp.linalg.norm(d.xpos[self._rclaw] - d.xpos[self._lclaw]) / 0.1, 0.0, 1.0)
-        obj = d.geom_xpos[self._obj_geom]
-        quat = quat_from_matrix_xyzw(d.geom_xmat[self._obj_geom].reshape(3, 3))
-        pad = jnp.zeros(OBS_OBJ_MAX_LEN - 7)
-        return jnp.concatenate([hand, grip[None], obj, quat, pad])
-
-    def _goal_obs(self, target):
-        return target if self.goal_observable else jnp.zeros(3)
-
-
-class PushBack(SawyerMJX):
-    """``push-back-v3``: push (or carry) the block from the far side of the table back to a goal near the robot."""
-
-    name = "metaworld-push-back"
-    xml = "sawyer_xyz/sawyer_push_back_v3.xml"
-    hand_low, hand_high = (-0.5, 0.40, 0.05), (0.5, 1.0, 0.5)
-    hand_init_pos = (0.0, 0.6, 0.2)
-    obj_low, obj_high = (-0.1, 0.8, 0.02), (0.1, 0.85, 0.02)
-    goal_low, goal_high = (-0.1, 0.6, 0.0199), (0.1, 0.7, 0.0201)
-    object_geoms = ("objGeom",)
-    partner_geoms = ("body:tablelink", "body:RetainingWall", "rightpad_geom", "leftpad_geom", "rightclaw_it",
-                     "leftclaw_it")
-    OBJ_RADIUS = 0.007
-    TARGET_RADIUS = 0.05
-    INIT_OBJ = (0.0, 0.8, 0.02)
-
-    def __init__(self, *args, walls: bool = True, **kwargs):
-        if not walls:
-            self.partner_geoms = tuple(p for p in self.partner_geoms if p != "body:RetainingWall")
-        super().__init__(*args, **kwargs)
-        r = self._reset_state
-        # adjust_initObjPos: x-y offset of body com and geom (zero here), z of the block after the hand reset.
-        self._obj_z = float(r["obj_geom_pos"][2])
-        self._obj_xy_offset = r["obj_body_pos"][:2] - r["obj_geom_pos"][:2]
-        self._rand_low = jnp.asarray(self.obj_low + self.goal_low, jnp.float32)
-        self._rand_high = jnp.asarray(self.obj_high + self.goal_high, jnp.float32)
+    def _body_pos(self, body_pos):
+        return jnp.zeros((0, 3), jnp.float32) if body_pos is None else jnp.asarray(body_pos, jnp.float32)
 
     # ---- reset ------------------------------------------------------------------------------------------------
+    def too_close(self, rand_vec):
+        """Meta-World's re-draw condition in ``reset_model`` (none by default)."""
+        return jnp.zeros((), bool)
+
     def sample_rand_vec(self, key):
-        """``_get_state_rand_vec`` re-drawn while the object and the goal are closer than 0.15 in x-y."""
-        draw = lambda k: jax.random.uniform(k, (6,), minval=self._rand_low, maxval=self._rand_high)
-        too_close = lambda v: jnp.linalg.norm(v[:2] - v[3:5]) < 0.15
+        """``_get_state_rand_vec`` (U(obj_low + goal_low, obj_high + goal_high)), re-drawn while ``too_close``."""
+        n = self._rand_low.shape[0]
+        draw = lambda k: jax.random.uniform(k, (n,), minval=self._rand_low, maxval=self._rand_high)
 
         def body(carry):
             k, _ = carry
@@ -318,31 +351,35 @@ class PushBack(SawyerMJX):
             return k, draw(sub)
 
         key, sub = jax.random.split(key)
-        return jax.lax.while_loop(lambda c: too_close(c[1]), body, (key, draw(sub)))[1]
+        return jax.lax.while_loop(lambda c: self.too_close(c[1]), body, (key, draw(sub)))[1]
 
-    def reset_to(self, rand_vec):
-        """The state ``reset_model`` builds from a random vector (object x, y, z, goal x, y, z)."""
+    def place(self, qpos_at: dict, obj_init, target, body_pos=None):
+        """The hand-reset state with the object joints moved (``{qpos address: values}``; their velocities zeroed,
+        as ``_set_obj_xyz`` does), the moved bodies at ``body_pos``, forwarded: ``reset_model``'s end state."""
         r = self._reset_state
-        obj_init = jnp.concatenate([rand_vec[:2], jnp.array([self._obj_z])])
-        target = jnp.concatenate([rand_vec[3:5], jnp.array([self._obj_z])])
-        qpos = jnp.asarray(r["qpos"], jnp.float32).at[9:12].set(obj_init)      # _set_obj_xyz
-        qvel = jnp.asarray(r["qvel"], jnp.float32).at[9:15].set(0.0)
-        d = self.data_from(qpos, qvel, r["mocap_pos"], r["mocap_quat"], r["ctrl"], r["qacc_warmstart"])
-        return self.state_from(d, obj_init, target)
+        qpos = jnp.asarray(r["qpos"], jnp.float32)
+        qvel = jnp.asarray(r["qvel"], jnp.float32)
+        for adr, values in qpos_at.items():
+            values = jnp.asarray(values, jnp.float32)
+            qpos = qpos.at[adr:adr + values.shape[0]].set(values)
+        for adr, n in self.object_dofs:
+            qvel = qvel.at[adr:adr + n].set(0.0)
+        d = self.data_from(qpos, qvel, r["mocap_pos"], r["mocap_quat"], r["ctrl"], r["qacc_warmstart"], body_pos)
+        return self.state_from(d, obj_init, target, body_pos)
 
-    def state_from(self, d, obj_init, target):
+    object_dofs: tuple = ((9, 6),)   # (dof address, count) that _set_obj_xyz zeroes: qvel[9:15] by default
+
+    def state_from(self, d, obj_init, target, body_pos=None):
         curr = self._curr_obs(d)
         obs = jnp.concatenate([curr, curr, self._goal_obs(target)])    # reset: obs[18:36] = obs[:18], not clipped
         state = MetaWorldState(data=d, prev_obs=curr, obj_init_pos=jnp.asarray(obj_init, jnp.float32),
-                               target_pos=jnp.asarray(target, jnp.float32))
+                               target_pos=jnp.asarray(target, jnp.float32), body_pos=self._body_pos(body_pos))
         return state, obs
 
     def with_physics(self, state, qpos, qvel, mocap_pos, mocap_quat, ctrl, qacc_warmstart):
         """``state`` (from ``reset_to``) moved to another physics state, e.g. CPU Meta-World's (the fidelity check)."""
-        d = self.data_from(qpos, qvel, mocap_pos, mocap_quat, ctrl, qacc_warmstart)
-        return self.state_from(d, state.obj_init_pos, state.target_pos)
-
-    info_keys = ("success", "near_object", "grasp_reward", "in_place_reward", "obj_to_target", "tcp_to_obj")
+        d = self.data_from(qpos, qvel, mocap_pos, mocap_quat, ctrl, qacc_warmstart, state.body_pos)
+        return self.state_from(d, state.obj_init_pos, state.target_pos, state.body_pos)
 
     def _reset(self, key):
         state, obs = self.reset_to(self.sample_rand_vec(key))
@@ -350,24 +387,58 @@ class PushBack(SawyerMJX):
         return state, obs, {k: zero for k in self.info_keys}
 
     # ---- step -------------------------------------------------------------------------------------------------
+    def _simulate(self, model, d, action):
+        """``set_xyz_action`` + ``do_simulation([a3, -a3], 5)`` + the ``mj_forward`` before the observation."""
+        mocap = jnp.clip(d.mocap_pos + action[:3] * ACTION_SCALE, self._mocap_low, self._mocap_high)
+        quat = jnp.broadcast_to(jnp.asarray(MOCAP_QUAT, jnp.float32), d.mocap_quat.shape)
+        d = d.replace(mocap_pos=mocap, mocap_quat=quat, ctrl=jnp.stack([action[3], -action[3]]))
+        d = jax.lax.scan(lambda d, _: (self._mjx.step(model, d), None), d, None, FRAME_SKIP)[0]
+        # mjx.step leaves positions computed from the qpos before integration; Meta-World reads them after an
+        # mj_forward, and positions are all its observation and reward use.
+        return self._mjx.kinematics(model, d)
+
     def _step(self, state, action):
-        d = self._simulate(state.data, action)
+        d = self._simulate(self.model_at(state.body_pos), state.data, action)
         curr = self._curr_obs(d)
         obs = jnp.clip(jnp.concatenate([curr, state.prev_obs, self._goal_obs(state.target_pos)]),
                        self._obs_low, self._obs_high)
-        reward, parts = self.compute_reward(d, action, obs, state)
-        info = {"success": (parts["obj_to_target"] <= 0.07).astype(jnp.float32),
-                "near_object": (parts["tcp_to_obj"] <= 0.03).astype(jnp.float32), **parts}
-        new = state.replace(data=d, prev_obs=curr)
-        return new, obs, reward, False, info
+        reward, info = self.evaluate(d, action, obs, state)
+        info = {k: jnp.asarray(info[k], jnp.float32) for k in self.info_keys}
+        return state.replace(data=d, prev_obs=curr), obs, reward, False, info
 
-    def caging_reward(self, d, obj_pos, obj_init_pos):
-        """``SawyerPushBackEnvV3._gripper_caging_reward`` (its own override, not the base class's)."""
-        obj_radius = self.OBJ_RADIUS
-        pad_success_margin, grip_success_margin, x_z_success_margin = 0.05, obj_radius + 0.003, 0.01
+    # ---- observation ------------------------------------------------------------------------------------------
+    def tcp_center(self, d):
+        return (d.site_xpos[self._ree] + d.site_xpos[self._lee]) / 2
+
+    def _frame(self, d, ref):
+        kind, name = ref
+        i = self._id(kind, name)
+        if kind == "geom":
+            return d.geom_xpos[i], d.geom_xmat[i].reshape(3, 3)
+        if kind == "site":
+            return d.site_xpos[i], d.site_xmat[i].reshape(3, 3)
+        return d.xpos[i], d.xmat[i].reshape(3, 3)
+
+    def _curr_obs(self, d):
+        hand = d.xpos[self._hand]
+        grip = jnp.clip(jnp.linalg.norm(d.xpos[self._rclaw] - d.xpos[self._lclaw]) / 0.1, 0.0, 1.0)
+        obj = self._frame(d, self.obj_pos)[0]
+        quat = quat_from_matrix_xyzw(self._frame(d, self.obj_quat)[1])
+        pad = jnp.zeros(OBS_OBJ_MAX_LEN - 7)
+        return jnp.concatenate([hand, grip[None], obj, quat, pad])
+
+    def _goal_obs(self, target):
+        return target if self.goal_observable else jnp.zeros(3)
+
+    # ---- Meta-World's caging rewards --------------------------------------------------------------------------
+    def y_caging_reward(self, d, obj_pos, obj_init_pos, obj_radius, grip_success_margin, x_z_success_margin):
+        """The ``_gripper_caging_reward`` override that push-back (``sawyer_push_back_v3.py:160-254``), sweep-into
+        (``sawyer_sweep_into_goal_v3.py:95-196``) and soccer (``sawyer_soccer_v3.py:131-225``) each carry, which
+        differ only in ``grip_success_margin`` and ``x_z_success_margin``. ``init_left_pad``/``init_right_pad`` are
+        views of ``data.xpos`` in Meta-World (module docstring): the current pads."""
+        pad_success_margin = 0.05
         tcp = self.tcp_center(d)
         left_pad, right_pad = d.xpos[self._lpad], d.xpos[self._rpad]
-        # init_left_pad / init_right_pad are views of data.xpos in Meta-World: the current pads.
         init_left_pad, init_right_pad = left_pad, right_pad
         dy_left = left_pad[1] - obj_pos[1]
         dy_right = obj_pos[1] - right_pad[1]
@@ -387,30 +458,294 @@ class PushBack(SawyerMJX):
         gripping = jnp.where(caging > 0.95, y_gripping, 0.0)
         return (caging + gripping) / 2
 
-    def compute_reward(self, d, action, obs, state):
-        """``SawyerPushBackEnvV3.compute_reward``, reward_function_version "v2"."""
+    def base_caging_reward(self, d, action, obj_pos, obj_init_pos, obj_radius, pad_success_thresh,
+                           object_reach_radius, xz_thresh, desired_gripper_effort=1.0, high_density=False,
+                           medium_density=False):
+        """``SawyerXYZEnv._gripper_caging_reward`` (``sawyer_xyz_env.py:721-857``)."""
+        pad_y = jnp.stack([d.xpos[self._lpad][1], d.xpos[self._rpad][1]])
+        pad_to_obj = jnp.abs(pad_y - obj_pos[1])
+        pad_to_objinit = jnp.abs(pad_y - obj_init_pos[1])
+        caging_margin = jnp.abs(pad_to_objinit - pad_success_thresh)
+        caging_lr = tolerance_long_tail(pad_to_obj, obj_radius, pad_success_thresh, caging_margin)
+        caging_y = hamacher_product(caging_lr[0], caging_lr[1])
+        tcp = self.tcp_center(d)
+        xz = jnp.array([0, 2])
+        caging_xz_margin = jnp.linalg.norm(obj_init_pos[xz] - self.init_tcp[xz]) - xz_thresh
+        caging_xz = tolerance_long_tail(jnp.linalg.norm(tcp[xz] - obj_pos[xz]), 0.0, xz_thresh, caging_xz_margin)
+        gripper_closed = jnp.minimum(jnp.maximum(0.0, action[-1]), desired_gripper_effort) / desired_gripper_effort
+        caging = hamacher_product(caging_y, caging_xz)
+        gripping = jnp.where(caging > 0.97, gripper_closed, 0.0)
+        out = hamacher_product(caging, gripping)
+        if high_density:
+            out = (out + caging) / 2
+        if medium_density:
+            tcp_to_obj = jnp.linalg.norm(obj_pos - tcp)
+            tcp_to_obj_init = jnp.linalg.norm(obj_init_pos - self.init_tcp)
+            reach_margin = jnp.abs(tcp_to_obj_init - object_reach_radius)
+            reach = tolerance_long_tail(tcp_to_obj, 0.0, object_reach_radius, reach_margin)
+            out = (out + reach) / 2
+        return out
+
+
+FINGERS = ("rightpad_geom", "leftpad_geom", "rightclaw_it", "leftclaw_it")   # the geoms that grip
+_RESET_FIELDS = ("qpos", "qvel", "mocap_pos", "mocap_quat", "ctrl", "qacc_warmstart", "xpos", "geom_xpos",
+                 "site_xpos")
+
+
+class PushBack(SawyerMJX):
+    """``push-back-v3``: push (or carry) the block from the far side of the table back to a goal near the robot
+    (``sawyer_push_back_v3.py``; reward "v2", lines 256-294)."""
+
+    name = "metaworld-push-back"
+    xml = "sawyer_xyz/sawyer_push_back_v3.xml"
+    obj_low, obj_high = (-0.1, 0.8, 0.02), (0.1, 0.85, 0.02)
+    goal_low, goal_high = (-0.1, 0.6, 0.0199), (0.1, 0.7, 0.0201)
+    # The block with the table, the four retaining walls, both pads and both claws: in CPU Meta-World only the
+    # pads, claws and table ever touch it (census, notes section 7). The gripper-base mesh stays more than 4 cm
+    # above the table top (the mocap keeps the hand at z >= 0.05).
+    contacts = (("objGeom", ("body:tablelink", "body:RetainingWall") + FINGERS),)
+    OBJ_RADIUS = 0.007
+    TARGET_RADIUS = 0.05
+
+    def __init__(self, *args, walls: bool = True, **kwargs):
+        if not walls:
+            self.contacts = (("objGeom", ("body:tablelink",) + FINGERS),)
+        super().__init__(*args, **kwargs)
+        r = self._reset_state
+        # adjust_initObjPos: x-y offset of body com and geom (zero here), z of the block after the hand reset.
+        self._obj_z = float(r["geom_xpos"][self._id("geom", "objGeom"), 2])
+
+    def too_close(self, rand_vec):
+        return jnp.linalg.norm(rand_vec[:2] - rand_vec[3:5]) < 0.15            # reset_model, lines 129-133
+
+    def reset_to(self, rand_vec):
+        """The state ``reset_model`` builds from a random vector (object x, y, z, goal x, y, z)."""
+        obj_init = jnp.concatenate([rand_vec[:2], jnp.array([self._obj_z])])
+        target = jnp.concatenate([rand_vec[3:5], jnp.array([self._obj_z])])
+        return self.place({9: obj_init}, obj_init, target)
+
+    def evaluate(self, d, action, obs, state):
+        """``SawyerPushBackEnvV3.compute_reward`` ("v2") and ``evaluate_state`` (success within 0.07)."""
         obj, tcp_opened = obs[4:7], obs[3]
         target, obj_init = state.target_pos, state.obj_init_pos
         tcp_to_obj = jnp.linalg.norm(obj - self.tcp_center(d))
         target_to_obj = jnp.linalg.norm(obj - target)
         target_to_obj_init = jnp.linalg.norm(obj_init - target)
         in_place = tolerance_long_tail(target_to_obj, 0.0, self.TARGET_RADIUS, target_to_obj_init)
-        object_grasped = self.caging_reward(d, obj, obj_init)
+        object_grasped = self.y_caging_reward(d, obj, obj_init, self.OBJ_RADIUS, self.OBJ_RADIUS + 0.003, 0.01)
         reward = hamacher_product(object_grasped, in_place)
         bonus = (tcp_to_obj < 0.01) & (0 < tcp_opened) & (tcp_opened < 0.55) & (
             target_to_obj_init - target_to_obj > 0.01)
         reward = jnp.where(bonus, reward + 1.0 + 5.0 * in_place, reward)
         reward = jnp.where(target_to_obj < self.TARGET_RADIUS, 10.0, reward)
-        parts = {"grasp_reward": object_grasped, "in_place_reward": in_place, "obj_to_target": target_to_obj,
-                 "tcp_to_obj": tcp_to_obj}
-        return reward, {k: jnp.asarray(v, jnp.float32) for k, v in parts.items()}
+        return reward, {"success": target_to_obj <= 0.07, "near_object": tcp_to_obj <= 0.03,
+                        "grasp_reward": object_grasped, "in_place_reward": in_place, "obj_to_target": target_to_obj,
+                        "tcp_to_obj": tcp_to_obj}
 
 
-TASKS = {"push-back": PushBack}
+class SweepInto(SawyerMJX):
+    """``sweep-into-v3``: sweep the block into the hole in the table (``sawyer_sweep_into_goal_v3.py``; reward "v2",
+    lines 198-236; success within 0.05, line 84). The goal is fixed; only the block's x-y is random."""
+
+    name = "metaworld-sweep-into"
+    xml = "sawyer_xyz/sawyer_table_with_hole.xml"
+    obj_low, obj_high = (-0.1, 0.6, 0.02), (0.1, 0.7, 0.02)
+    goal_low, goal_high = (-0.001, 0.8399, 0.0199), (0.001, 0.8401, 0.0201)
+    obj_pos = ("body", "obj")
+    GOAL = (0.0, 0.84, 0.02)
+    # The census pairs (notes section 7): the block with the table's six colliders (the top plates around the hole,
+    # tablelink#6-#11), the floor it drops onto through the hole and the fingers; the fingers with the top plates.
+    TABLE = tuple(f"tablelink#{k}" for k in range(6, 12))
+    contacts = (("objGeom", TABLE + ("floor",) + FINGERS), (FINGERS, TABLE[1:]))
+    OBJ_RADIUS = 0.02
+    TARGET_RADIUS = 0.05
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._obj_z = float(self._reset_state["xpos"][self._id("body", "obj"), 2])   # get_body_com("obj") z
+
+    def too_close(self, rand_vec):
+        return jnp.linalg.norm(rand_vec[:2] - jnp.asarray(self.GOAL[:2])) < 0.15   # reset_model, lines 107-109
+
+    def reset_to(self, rand_vec):
+        obj_init = jnp.concatenate([rand_vec[:2], jnp.array([self._obj_z])])
+        return self.place({9: obj_init}, obj_init, jnp.asarray(self.GOAL, jnp.float32))
+
+    def evaluate(self, d, action, obs, state):
+        obj, obj_init = obs[4:7], state.obj_init_pos
+        target = jnp.concatenate([state.target_pos[:2], obj[2:3]])      # the goal at the block's height
+        obj_to_target = jnp.linalg.norm(obj - target)
+        tcp_to_obj = jnp.linalg.norm(obj - self.tcp_center(d))
+        in_place = tolerance_long_tail(obj_to_target, 0.0, self.TARGET_RADIUS, jnp.linalg.norm(obj_init - target))
+        object_grasped = self.y_caging_reward(d, obj, obj_init, self.OBJ_RADIUS, self.OBJ_RADIUS + 0.005, 0.01)
+        reward = 2 * object_grasped + 6 * hamacher_product(object_grasped, in_place)
+        reward = jnp.where(obj_to_target < self.TARGET_RADIUS, 10.0, reward)
+        return reward, {"success": obj_to_target <= 0.05, "near_object": tcp_to_obj <= 0.03,
+                        "grasp_reward": object_grasped, "in_place_reward": in_place, "obj_to_target": obj_to_target,
+                        "tcp_to_obj": tcp_to_obj}
+
+
+class PegInsertSide(SawyerMJX):
+    """``peg-insert-side-v3``: pick up the peg and insert it sideways into the hole of the box
+    (``sawyer_peg_insertion_side_v3.py``; reward "v2", lines 164-236; success within 0.07, line 115). The box
+    is moved every episode (``model.body("box").pos``), so its position lives in the state."""
+
+    name = "metaworld-peg-insert-side"
+    xml = "sawyer_xyz/sawyer_peg_insertion_side.xml"
+    obj_low, obj_high = (0.0, 0.5, 0.02), (0.2, 0.7, 0.02)
+    goal_low, goal_high = (-0.35, 0.4, -0.001), (-0.25, 0.7, 0.001)
+    obj_pos = ("site", "pegGrasp")
+    obj_quat = ("site", "pegGrasp")
+    moved_bodies = ("box",)
+    # The census pairs: the peg with the fingers, the table and the box's colliders box#3 and box#5 (the walls
+    # around the hole); the fingers with the base plate box#2 and the walls box#5, box#6; the gripper base (as a
+    # box) with the base plate. box#3 (the wall below the hole) is kept for the peg too.
+    HAND = "right_hand#0"
+    contacts = (("peg", FINGERS + ("body:tablelink", "box#2", "box#3", "box#5", "box#6")),
+                (FINGERS, ("box#2", "box#5", "box#6")), (HAND, ("box#2",)))
+    boxes = (HAND,)
+    TARGET_RADIUS = 0.07
+    info_keys = SawyerMJX.info_keys + ("collision_boxes", "ip_orig")
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # peg_head_pos_init is read after _reset_hand and before the peg is moved: the head where the hand reset
+        # leaves the peg, the same every episode (a Meta-World quirk, kept).
+        self._peg_head_init = jnp.asarray(self._reset_state["site_xpos"][self._id("site", "pegHead")], jnp.float32)
+        self._head = self._id("site", "pegHead")
+        self._corners = [self._id("site", f"{c}_corner_collision_box_{i}") for i in (1, 2)
+                         for c in ("bottom_right", "top_left")]
+
+    def too_close(self, rand_vec):
+        return jnp.linalg.norm(rand_vec[:2] - rand_vec[3:5]) < 0.1               # reset_model, lines 139-140
+
+    def reset_to(self, rand_vec):
+        pos_peg, pos_box = rand_vec[:3], rand_vec[3:]
+        target = pos_box + jnp.array([0.03, 0.0, 0.13])
+        return self.place({9: pos_peg}, pos_peg, target, pos_box[None])
+
+    def evaluate(self, d, action, obs, state):
+        obj, tcp_opened, target, obj_init = obs[4:7], obs[3], state.target_pos, state.obj_init_pos
+        obj_head = d.site_xpos[self._head]
+        tcp_to_obj = jnp.linalg.norm(obj - self.tcp_center(d))
+        scale = jnp.array([1.0, 2.0, 2.0])
+        obj_to_target = jnp.linalg.norm((obj_head - target) * scale)
+        in_place_margin = jnp.linalg.norm((self._peg_head_init - target) * scale)
+        in_place = tolerance_long_tail(obj_to_target, 0.0, self.TARGET_RADIUS, in_place_margin)
+        ip_orig = in_place
+        brc1, tlc1, brc2, tlc2 = (d.site_xpos[i] for i in self._corners)
+        collision_boxes = hamacher_product(rect_prism_tolerance(obj_head, brc2, tlc2),
+                                           rect_prism_tolerance(obj_head, brc1, tlc1))
+        in_place = hamacher_product(in_place, collision_boxes)
+        object_grasped = self.base_caging_reward(d, action, obj, obj_init, obj_radius=0.0075,
+                                                 pad_success_thresh=0.03, object_reach_radius=0.01, xz_thresh=0.005,
+                                                 high_density=True)
+        lifted = (tcp_to_obj < 0.08) & (tcp_opened > 0) & (obj[2] - 0.01 > obj_init[2])
+        object_grasped = jnp.where(lifted, 1.0, object_grasped)
+        reward = hamacher_product(object_grasped, in_place)
+        reward = jnp.where(lifted, reward + 1.0 + 5 * in_place, reward)
+        reward = jnp.where(obj_to_target <= 0.07, 10.0, reward)
+        return reward, {"success": obj_to_target <= 0.07, "near_object": tcp_to_obj <= 0.03,
+                        "grasp_reward": object_grasped, "in_place_reward": in_place, "obj_to_target": obj_to_target,
+                        "tcp_to_obj": tcp_to_obj, "collision_boxes": collision_boxes, "ip_orig": ip_orig}
+
+
+class PlateSlide(SawyerMJX):
+    """``plate-slide-v3``: slide the puck (on two slide joints, x and y) into the net (``sawyer_plate_slide_v3.py``;
+    reward "v2", lines 127-169; success within 0.07, line 80). The net (``puck_goal``) is moved every episode."""
+
+    name = "metaworld-plate-slide"
+    xml = "sawyer_xyz/sawyer_plate_slide.xml"
+    obj_low, obj_high = (0.0, 0.6, 0.0), (0.0, 0.6, 0.0)
+    goal_low, goal_high = (-0.1, 0.85, 0.0), (0.1, 0.9, 0.0)
+    obj_pos = obj_quat = ("geom", "puck")
+    moved_bodies = ("puck_goal",)
+    object_dofs = ()          # plate-slide's own _set_obj_xyz (lines 101-105) sets qpos[9:11] and keeps qvel
+    # The census pairs: the puck with the fingers, the net's side mesh puck_goal#2 and its capsule #11; a claw with
+    # that mesh; the gripper base (as a box) with the meshes #2 and #4 and the capsule #10.
+    HAND = "right_hand#0"
+    contacts = (("puck", FINGERS + ("puck_goal#2", "puck_goal#11")), (FINGERS, ("puck_goal#2",)),
+                (HAND, ("puck_goal#2", "puck_goal#4", "puck_goal#10")))
+    boxes = (HAND,)
+    TARGET_RADIUS = 0.05
+
+    def reset_to(self, rand_vec):
+        obj_init, target = rand_vec[:3], rand_vec[3:]
+        return self.place({9: jnp.zeros(2)}, obj_init, target, target[None])
+
+    def evaluate(self, d, action, obs, state):
+        obj, target, obj_init = obs[4:7], state.target_pos, state.obj_init_pos
+        obj_to_target = jnp.linalg.norm(obj - target)
+        in_place = tolerance_long_tail(obj_to_target, 0.0, self.TARGET_RADIUS, jnp.linalg.norm(obj_init - target))
+        tcp_to_obj = jnp.linalg.norm(self.tcp_center(d) - obj)
+        object_grasped = tolerance_long_tail(tcp_to_obj, 0.0, self.TARGET_RADIUS,
+                                             jnp.linalg.norm(self.init_tcp - obj_init))
+        reward = 8 * hamacher_product(object_grasped, in_place)
+        reward = jnp.where(obj_to_target < self.TARGET_RADIUS, 10.0, reward)
+        return reward, {"success": obj_to_target <= 0.07, "near_object": tcp_to_obj <= 0.03,
+                        "grasp_reward": object_grasped, "in_place_reward": in_place, "obj_to_target": obj_to_target,
+                        "tcp_to_obj": tcp_to_obj}
+
+
+class Soccer(SawyerMJX):
+    """``soccer-v3``: push the ball into the goal (``sawyer_soccer_v3.py``; reward "v2", lines 227-266; success:
+    the unscaled ball-goal distance within 0.07, lines 71-82, while the reward's 10 uses the x-scaled one). The goal
+    (``goal_whole``) is moved every episode."""
+
+    name = "metaworld-soccer"
+    xml = "sawyer_xyz/sawyer_soccer.xml"
+    obj_low, obj_high = (-0.1, 0.6, 0.03), (0.1, 0.7, 0.03)
+    goal_low, goal_high = (-0.1, 0.8, 0.0), (0.1, 0.9, 0.0)
+    obj_pos = obj_quat = ("body", "soccer_ball")
+    moved_bodies = ("goal_whole",)
+    # The census pairs: the ball with the table, the fingers and the goal's meshes; the fingers with the table
+    # (they drag on it, every step) and the goal meshes; the gripper base (as a box) with the goal meshes and ball.
+    HAND = "right_hand#0"
+    GOAL_MESHES = ("goal_whole#3", "goal_whole#4", "goal_whole#5")
+    contacts = (("objGeom", ("body:tablelink",) + FINGERS + GOAL_MESHES), (FINGERS, ("body:tablelink",) + GOAL_MESHES),
+                (HAND, GOAL_MESHES + ("objGeom",)))
+    boxes = (HAND,)
+    OBJ_RADIUS = 0.013
+    TARGET_RADIUS = 0.07
+    OBJ_Z = 0.03              # init_config["obj_init_pos"][2]: the ball is dropped from there
+
+    def too_close(self, rand_vec):
+        return jnp.linalg.norm(rand_vec[:2] - rand_vec[3:5]) < 0.15             # reset_model, lines 115-118
+
+    def reset_to(self, rand_vec):
+        obj_init = jnp.concatenate([rand_vec[:2], jnp.array([self.OBJ_Z])])
+        target = rand_vec[3:]
+        return self.place({9: obj_init}, obj_init, target, target[None])
+
+    def evaluate(self, d, action, obs, state):
+        obj, target, obj_init = obs[4:7], state.target_pos, state.obj_init_pos
+        x_scaling = jnp.array([3.0, 1.0, 1.0])
+        tcp_to_obj = jnp.linalg.norm(obj - self.tcp_center(d))
+        target_to_obj = jnp.linalg.norm((obj - target) * x_scaling)
+        target_to_obj_init = jnp.linalg.norm((obj - obj_init) * x_scaling)     # sic: the ball, not the goal
+        in_place = tolerance_long_tail(target_to_obj, 0.0, self.TARGET_RADIUS, target_to_obj_init)
+        goal_line = target[1] - 0.1
+        off_side = (obj[1] > goal_line) & (jnp.abs(obj[0] - target[0]) > 0.10)
+        in_place = jnp.where(off_side, jnp.clip(in_place - 2 * ((obj[1] - goal_line) / (1 - goal_line)), 0.0, 1.0),
+                             in_place)
+        object_grasped = self.y_caging_reward(d, obj, obj_init, self.OBJ_RADIUS, self.OBJ_RADIUS + 0.01, 0.005)
+        reward = 3 * object_grasped + 6.5 * in_place
+        reward = jnp.where(target_to_obj < self.TARGET_RADIUS, 10.0, reward)
+        obj_to_target = jnp.linalg.norm(obj - target)
+        return reward, {"success": obj_to_target <= 0.07, "near_object": tcp_to_obj <= 0.03,
+                        "grasp_reward": object_grasped, "in_place_reward": in_place, "obj_to_target": obj_to_target,
+                        "tcp_to_obj": tcp_to_obj}
+
+
+# Every task class; ``REGISTERED`` are the ones checked against CPU Meta-World (their scripted policy solves them
+# in the port about as often as on CPU; docs/metaworld-notes.md, section 8): only those are in ``envs.make``.
+TASKS = {"push-back": PushBack, "sweep-into": SweepInto, "peg-insert-side": PegInsertSide, "plate-slide": PlateSlide,
+         "soccer": Soccer}
+REGISTERED = ("push-back",)
 
 
 def make(task: str, **options) -> SawyerMJX:
-    """``make("push-back", episode_length=500, goal_observable=True, walls=True)``; the same task is
+    """``make("push-back", episode_length=500, goal_observable=True)``; a registered task is also
     ``envs.make("metaworld-push-back", ...)``."""
     if task not in TASKS:
         raise ValueError(f"unknown Meta-World task {task!r}: ported so far: {', '.join(sorted(TASKS))}")
@@ -424,5 +759,5 @@ def _factory(task: str):
 
 
 # Listed by ``envs.names()`` whether or not metaworld is installed; building one without it raises ImportError.
-for _task in TASKS:
+for _task in REGISTERED:
     register(f"metaworld-{_task}")(_factory(_task))
