@@ -144,6 +144,8 @@ class SawyerMJX(Env):
     contacts: tuple = ()
     boxes: tuple = ()
     moved_bodies: tuple = ()
+    prisms: tuple = ()             # cylinder colliders to replace by prisms (``_load``)
+    rand_space: tuple | None = None   # (low, high) of the random vector where it is not obj + goal
     info_keys = ("success", "near_object", "grasp_reward", "in_place_reward", "obj_to_target", "tcp_to_obj")
 
     def __init__(self, episode_length: int = 500, goal_observable: bool = True, solver_iterations: int | None = None,
@@ -191,13 +193,42 @@ class SawyerMJX(Env):
         self._obs_high = jnp.asarray(np.concatenate([hi, hi, ghi]), jnp.float32)
         self._mocap_low = jnp.asarray(self.hand_low, jnp.float32)
         self._mocap_high = jnp.asarray(self.hand_high, jnp.float32)
-        self._rand_low = jnp.asarray(self.obj_low + self.goal_low, jnp.float32)
-        self._rand_high = jnp.asarray(self.obj_high + self.goal_high, jnp.float32)
+        rand_low, rand_high = self.rand_space or (self.obj_low + self.goal_low, self.obj_high + self.goal_high)
+        self._rand_low = jnp.asarray(rand_low, jnp.float32)
+        self._rand_high = jnp.asarray(rand_high, jnp.float32)
         self.spec = EnvSpec(self.name, (39,), 4, episode_length)
 
     # ---- model ------------------------------------------------------------------------------------------------
+    PRISM_SIDES = 16
+
     def _load(self, path):
-        return self._mujoco.MjModel.from_xml_path(str(path))
+        """Meta-World's XML. MJX has no cylinder-box or cylinder-mesh collider, so the cylinders in ``prisms``
+        become 16-sided prism meshes (MjSpec), with vertices at 1.0097 r so that the faces lie at 0.99 r (at most
+        0.3 mm off the cylinder for these radii); the compiled body masses and inertias are kept."""
+        mujoco = self._mujoco
+        ref = mujoco.MjModel.from_xml_path(str(path))
+        if not self.prisms:
+            return ref
+        spec = mujoco.MjSpec.from_file(str(path))
+        geoms = spec.geoms                       # in compiled order (checked below through the types)
+        n = self.PRISM_SIDES
+        angles = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        for k, g in enumerate(self._geom_ids(ref, self.prisms)):
+            if ref.geom_type[g] != mujoco.mjtGeom.mjGEOM_CYLINDER:
+                raise ValueError(f"{self.name}: geom {g} in ``prisms`` is not a cylinder")
+            r, h = ref.geom_size[g, 0] * 2 / (1 + np.cos(np.pi / n)), ref.geom_size[g, 1]
+            ring = np.stack([r * np.cos(angles), r * np.sin(angles)], 1)
+            vert = np.concatenate([np.c_[ring, np.full(n, -h)], np.c_[ring, np.full(n, h)]])
+            spec.add_mesh(name=f"jerl_prism{k}", uservert=vert.ravel().tolist())
+            geoms[g].type = mujoco.mjtGeom.mjGEOM_MESH
+            geoms[g].meshname = f"jerl_prism{k}"
+        m = spec.compile()
+        if m.ngeom != ref.ngeom or m.nbody != ref.nbody:
+            raise RuntimeError(f"{self.name}: the prism model does not line up with Meta-World's")
+        for f in ("body_mass", "body_inertia", "body_ipos", "body_iquat"):
+            getattr(m, f)[:] = getattr(ref, f)
+        mujoco.mj_setConst(m, mujoco.MjData(m))   # the derived constants (invweight0, subtree masses) again
+        return m
 
     def _name2id(self, m, kind, name):
         obj = {"body": self._mujoco.mjtObj.mjOBJ_BODY, "geom": self._mujoco.mjtObj.mjOBJ_GEOM,
@@ -419,11 +450,22 @@ class SawyerMJX(Env):
             return d.site_xpos[i], d.site_xmat[i].reshape(3, 3)
         return d.xpos[i], d.xmat[i].reshape(3, 3)
 
+    def object_pos(self, d):
+        """``_get_pos_objects``."""
+        return self._frame(d, self.obj_pos)[0]
+
+    def object_quat(self, d):
+        """``_get_quat_objects``: scipy's (x, y, z, w) of the frame's matrix, or MuJoCo's (w, x, y, z) ``xquat`` of a
+        body where Meta-World returns that (``("xquat", body)``)."""
+        kind, name = self.obj_quat
+        if kind == "xquat":
+            return d.xquat[self._id("body", name)]
+        return quat_from_matrix_xyzw(self._frame(d, self.obj_quat)[1])
+
     def _curr_obs(self, d):
         hand = d.xpos[self._hand]
         grip = jnp.clip(jnp.linalg.norm(d.xpos[self._rclaw] - d.xpos[self._lclaw]) / 0.1, 0.0, 1.0)
-        obj = self._frame(d, self.obj_pos)[0]
-        quat = quat_from_matrix_xyzw(self._frame(d, self.obj_quat)[1])
+        obj, quat = self.object_pos(d), self.object_quat(d)
         pad = jnp.zeros(OBS_OBJ_MAX_LEN - 7)
         return jnp.concatenate([hand, grip[None], obj, quat, pad])
 
@@ -737,11 +779,176 @@ class Soccer(SawyerMJX):
                         "tcp_to_obj": tcp_to_obj}
 
 
+class PegUnplugSide(SawyerMJX):
+    """``peg-unplug-side-v3``: pull the plug sideways out of its socket (``sawyer_peg_unplug_side_v3.py``; reward
+    "v2", lines 118-170; success within 0.07, line 75). The socket box is moved every episode and the plug put in
+    it; the plug's cylinder collider becomes a prism."""
+
+    name = "metaworld-peg-unplug-side"
+    xml = "sawyer_xyz/sawyer_peg_unplug_side.xml"
+    obj_low, obj_high = (-0.25, 0.6, -0.001), (-0.15, 0.8, 0.001)
+    goal_low, goal_high = (-0.056, 0.6, 0.13), (0.044, 0.8, 0.132)      # obj_low/high + (0.194, 0, 0.131)
+    rand_space = (obj_low, obj_high)                                    # the box position only
+    obj_pos = ("site", "pegEnd")
+    obj_quat = ("xquat", "plug1")
+    moved_bodies = ("box",)
+    object_dofs = ((9, 3),)   # its _set_obj_xyz (lines 97-103) zeroes qvel[9:12] only and resets the quaternion
+    # The census pairs: the plug's box plug1#7 with the fingers; its outer sphere plug1#6 with the fingers; its
+    # inner sphere plug1#4 and its disc plug1#5 (the prism) with the socket's walls box#2-#6; the disc with the
+    # fingers; the gripper base (as a box) with the disc and the plug's box.
+    HAND = "right_hand#0"
+    WALLS = tuple(f"box#{k}" for k in range(2, 7))
+    contacts = (("plug1#7", FINGERS), ("plug1#6", FINGERS), ("plug1#4", WALLS), ("plug1#5", WALLS + FINGERS),
+                (HAND, ("plug1#5", "plug1#7")))
+    boxes = (HAND,)
+    prisms = ("plug1#5",)
+    info_keys = SawyerMJX.info_keys + ("grasp_success",)
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._peg_end = self._id("site", "pegEnd")
+
+    def reset_to(self, rand_vec):
+        pos_box = rand_vec
+        pos_plug = pos_box + jnp.array([0.044, 0.0, 0.131])
+        target = pos_plug + jnp.array([0.15, 0.0, 0.0])
+        qpos_at = {9: jnp.concatenate([pos_plug, jnp.array([1.0, 0.0, 0.0, 0.0])])}
+        state, obs = self.place(qpos_at, jnp.zeros(3), target, pos_box[None])
+        # obj_init_pos is the pegEnd site once the plug is in place (reset_model, line 112).
+        return state.replace(obj_init_pos=state.data.site_xpos[self._peg_end]), obs
+
+    def evaluate(self, d, action, obs, state):
+        obj, tcp_opened, target, obj_init = obs[4:7], obs[3], state.target_pos, state.obj_init_pos
+        tcp_to_obj = jnp.linalg.norm(obj - self.tcp_center(d))
+        obj_to_target = jnp.linalg.norm(obj - target)
+        object_grasped = self.base_caging_reward(d, action, obj, obj_init, obj_radius=0.025, pad_success_thresh=0.05,
+                                                 object_reach_radius=0.01, xz_thresh=0.005,
+                                                 desired_gripper_effort=0.8, high_density=True)
+        in_place = tolerance_long_tail(obj_to_target, 0.0, 0.05, jnp.linalg.norm(obj_init - target))
+        grasp_success = (tcp_opened > 0.5) & (obj[0] - obj_init[0] > 0.015)
+        reward = 2 * object_grasped
+        reward = jnp.where(grasp_success & (tcp_to_obj < 0.035), 1 + 2 * object_grasped + 5 * in_place, reward)
+        reward = jnp.where(obj_to_target <= 0.05, 10.0, reward)
+        return reward, {"success": obj_to_target <= 0.07, "near_object": tcp_to_obj <= 0.03,
+                        "grasp_reward": object_grasped, "in_place_reward": in_place, "obj_to_target": obj_to_target,
+                        "tcp_to_obj": tcp_to_obj, "grasp_success": grasp_success}
+
+
+class CoffeePush(SawyerMJX):
+    """``coffee-push-v3``: push the mug under the coffee machine's spout (``sawyer_coffee_push_v3.py``; reward
+    "v2", lines 130-178; success within 0.07, line 77). The machine is moved every episode; the mug's two
+    cylinders become prisms."""
+
+    name = "metaworld-coffee-push"
+    xml = "sawyer_xyz/sawyer_coffee.xml"
+    hand_init_pos = (0.0, 0.4, 0.2)
+    obj_low, obj_high = (-0.1, 0.55, -0.001), (0.1, 0.65, 0.001)
+    goal_low, goal_high = (-0.05, 0.7, -0.001), (0.05, 0.75, 0.001)
+    obj_pos = ("body", "obj")
+    obj_quat = ("geom", "mug")
+    moved_bodies = ("coffee_machine",)
+    # The mug's free joint is qpos[0:7] here; its _set_obj_xyz (lines 101-106) sets qpos[0:3] and zeroes
+    # qvel[9:15], which are arm and finger velocities, not the mug's (a Meta-World quirk, kept).
+    object_dofs = ((9, 6),)
+    # The census pairs: the mug's cylinders obj#2, obj#3 (prisms) with the table and the fingers; also with the
+    # machine's base box coffee_machine#10, which a random policy can push the mug into (the spout and the
+    # machine's other colliders are above the mug).
+    MUG = ("obj#2", "obj#3")
+    contacts = ((MUG, ("body:tablelink",) + FINGERS + ("coffee_machine#10",)),)
+    prisms = MUG
+    info_keys = SawyerMJX.info_keys
+
+    def too_close(self, rand_vec):
+        return jnp.linalg.norm(rand_vec[:2] - rand_vec[3:5]) < 0.15             # reset_model, lines 111-112
+
+    def reset_to(self, rand_vec):
+        pos_mug, goal = rand_vec[:3], rand_vec[3:]
+        return self.place({0: pos_mug}, pos_mug, goal, (goal + jnp.array([0.0, 0.22, 0.0]))[None])
+
+    def evaluate(self, d, action, obs, state):
+        obj, tcp_opened, target, obj_init = obs[4:7], obs[3], state.target_pos, state.obj_init_pos
+        scale = jnp.array([2.0, 2.0, 1.0])
+        target_to_obj = jnp.linalg.norm((obj - target) * scale)
+        in_place = tolerance_long_tail(target_to_obj, 0.0, 0.05, jnp.linalg.norm((obj_init - target) * scale))
+        tcp_to_obj = jnp.linalg.norm(obj - self.tcp_center(d))
+        object_grasped = self.base_caging_reward(d, action, obj, obj_init, obj_radius=0.02, pad_success_thresh=0.05,
+                                                 object_reach_radius=0.04, xz_thresh=0.05,
+                                                 desired_gripper_effort=0.7, medium_density=True)
+        reward = hamacher_product(object_grasped, in_place)
+        reward = jnp.where((tcp_to_obj < 0.04) & (tcp_opened > 0), reward + 1.0 + 5.0 * in_place, reward)
+        reward = jnp.where(target_to_obj < 0.05, 10.0, reward)
+        obj_to_target = jnp.linalg.norm(obj - target)
+        return reward, {"success": obj_to_target <= 0.07, "near_object": tcp_to_obj <= 0.03,
+                        "grasp_reward": object_grasped, "in_place_reward": in_place, "obj_to_target": obj_to_target,
+                        "tcp_to_obj": tcp_to_obj}
+
+
+class ButtonPressTopdown(SawyerMJX):
+    """``button-press-topdown-v3``: press the button down from above (``sawyer_button_press_topdown_v3.py``;
+    reward "v2", lines 122-160; success: the button within 0.024 of the hole's height, line 75). The button box is
+    moved every episode; the button's two collidable cylinders become prisms."""
+
+    name = "metaworld-button-press-topdown"
+    xml = "sawyer_xyz/sawyer_button_press_topdown.xml"
+    hand_init_pos = (0.0, 0.4, 0.2)
+    obj_low, obj_high = (-0.1, 0.8, 0.115), (0.1, 0.9, 0.115)
+    goal_low, goal_high = SawyerMJX.hand_low, SawyerMJX.hand_high          # its goal space is the hand box
+    rand_space = (obj_low, obj_high)
+    obj_quat = ("xquat", "button")
+    moved_bodies = ("box",)
+    object_dofs = ()          # reset_model does not call _set_obj_xyz: the button stays where the hand reset left it
+    # The census pairs: the button's cylinders box#10, box#11 (prisms; box#9 never touches) with the button box's
+    # colliders box#3-#6 (resting contacts, every step) and the fingers; the fingers with the box's top box#3.
+    BUTTON = ("box#10", "box#11")
+    contacts = ((BUTTON, ("box#3", "box#4", "box#5", "box#6") + FINGERS), (FINGERS, ("box#3",)))
+    prisms = BUTTON
+    BUTTON_OFFSET = (0.0, 0.0, 0.193)                                    # _get_pos_objects, line 92
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._button, self._hole = self._id("body", "button"), self._id("site", "hole")
+        self._start = self._id("site", "buttonStart")
+        # _obj_to_target_init = |hole z - buttonStart z| after reset_model's forward. Both sites are fixed in the
+        # box and the box's z is the same every episode, so it is a constant: computed once, on MuJoCo's C engine.
+        mujoco, m = self._mujoco, self.mj_model
+        d = mujoco.MjData(m)
+        d.qpos[:] = self._reset_state["qpos"]
+        saved = m.body_pos[self._moved].copy()
+        m.body_pos[self._moved] = self.obj_low
+        mujoco.mj_forward(m, d)
+        m.body_pos[self._moved] = saved
+        self._obj_to_target_init = float(abs(d.site_xpos[self._hole][2] - d.site_xpos[self._start][2]))
+
+    def object_pos(self, d):
+        return d.xpos[self._button] + jnp.asarray(self.BUTTON_OFFSET)
+
+    def reset_to(self, rand_vec):
+        state, obs = self.place({}, rand_vec, jnp.zeros(3), rand_vec[None])
+        target = state.data.site_xpos[self._hole]                       # after the forward with the moved box
+        return state.replace(target_pos=target), obs.at[36:].set(self._goal_obs(target))   # reset obs: unclipped
+
+    def evaluate(self, d, action, obs, state):
+        obj, target = obs[4:7], state.target_pos
+        tcp = self.tcp_center(d)
+        tcp_to_obj = jnp.linalg.norm(obj - tcp)
+        tcp_to_obj_init = jnp.linalg.norm(obj - self.init_tcp)              # sic: the current button
+        obj_to_target = jnp.abs(target[2] - obj[2])
+        # _obj_to_target_init = |hole z - buttonStart z| at reset: both are fixed in the box, whose z never changes.
+        near_button = tolerance_long_tail(tcp_to_obj, 0.0, 0.01, tcp_to_obj_init)
+        button_pressed = tolerance_long_tail(obj_to_target, 0.0, 0.005, self._obj_to_target_init)
+        reward = 5 * hamacher_product(1 - obs[3], near_button)
+        reward = jnp.where(tcp_to_obj <= 0.03, reward + 5 * button_pressed, reward)
+        return reward, {"success": obj_to_target <= 0.024, "near_object": tcp_to_obj <= 0.05,
+                        "grasp_reward": near_button, "in_place_reward": button_pressed,
+                        "obj_to_target": obj_to_target, "tcp_to_obj": tcp_to_obj}
+
+
 # Every task class; ``REGISTERED`` are the ones checked against CPU Meta-World (their scripted policy solves them
 # in the port about as often as on CPU; docs/metaworld-notes.md, section 8): only those are in ``envs.make``.
 TASKS = {"push-back": PushBack, "sweep-into": SweepInto, "peg-insert-side": PegInsertSide, "plate-slide": PlateSlide,
-         "soccer": Soccer}
-REGISTERED = ("push-back",)
+         "soccer": Soccer, "peg-unplug-side": PegUnplugSide, "coffee-push": CoffeePush,
+         "button-press-topdown": ButtonPressTopdown}
+REGISTERED = ("push-back", "sweep-into")
 
 
 def make(task: str, **options) -> SawyerMJX:

@@ -162,6 +162,14 @@ def port_env(task: str):
     return metaworld_port.make(task)
 
 
+_JITTED = {}
+
+
+def _jitted(env, name, build):
+    """One compiled function per env and purpose (compiling a Meta-World step takes 20-60 s on a CPU)."""
+    return _JITTED.setdefault((id(env), name), build())
+
+
 def as_env_state(env, inner, obs):
     import jax.numpy as jnp
     from envs.base import EnvState
@@ -178,7 +186,7 @@ def compare_open_loop(env, ref, name, rand_vec, log):
     cpu = {k.split("/", 1)[1]: ref[k] for k in ref.files if k.startswith(name + "/")}
     inner, _ = env.reset_to(jnp.asarray(rand_vec, jnp.float32))
     inner, obs = env.with_physics(inner, **{k: cpu["states_" + k][0] for k in PHYSICS})
-    state, step = as_env_state(env, inner, obs), jax.jit(env.step)
+    state, step = as_env_state(env, inner, obs), _jitted(env, "step", lambda: jax.jit(env.step))
     obs_l, rew, succ = [np.asarray(obs)], [], []
     for a in cpu["actions"]:
         state = step(state, jnp.asarray(a))
@@ -206,14 +214,15 @@ def one_step(env, cpu, rand_vec, name, log, chunk=25):
 
     inner0, _ = env.reset_to(jnp.asarray(rand_vec, jnp.float32))
 
-    def f(phys, a):
+    def f(inner0, phys, a):
         inner, _ = env.with_physics(inner0, **phys)
         _, obs, reward, _, info = env._step(inner, a)
         return obs, reward, info["success"]
 
     n = len(cpu["actions"])
     args = ({k: cpu["states_" + k][:n] for k in PHYSICS}, cpu["actions"])
-    g, outs = jax.jit(jax.vmap(f)), []
+    vf = _jitted(env, "one_step", lambda: jax.jit(jax.vmap(f, in_axes=(None, 0, 0))))
+    g, outs = (lambda *a: vf(inner0, *a)), []
     for i in range(0, n, chunk):
         part = jax.tree.map(lambda x: x[i:i + chunk], args)
         m = len(part[1])
@@ -243,6 +252,8 @@ def port_closed_loop(env, vecs, policy, steps=500):
         s = step(s, jnp.asarray(np.clip([policy.get_action(o) for o in obs], -1, 1), jnp.float32))
         done = np.asarray(s.info["success"]) > 0
         first = np.where((first < 0) & done, t + 1, first)
+        if (first > 0).all():         # every episode has succeeded: the rest cannot change the answer
+            break
     return first
 
 
@@ -266,8 +277,6 @@ def compare(args):
     rdev = np.abs(obs0 - ref["init_obs"]).max(1)
     log(f"reset from {len(vecs)} random vectors: obs max |diff| {rdev.max():.2e} (median {np.median(rdev):.1e})")
     results = {"task": task, "reset_obs": rdev.max()}
-    for name in ("scripted", "random"):
-        results[name] = compare_open_loop(env, ref, name, vecs[0], log)
     t0 = time.time()
     first = port_closed_loop(env, vecs, load_policy(task))
     cpu_first = ref["first_success"]
@@ -275,6 +284,8 @@ def compare(args):
         f"{len(vecs)}, CPU {int((cpu_first > 0).sum())}/{len(vecs)} ({time.time() - t0:.0f} s)")
     log(f"  first-success steps port {first.tolist()}")
     log(f"  first-success steps CPU  {cpu_first.tolist()}")
+    for name in ("scripted", "random"):
+        results[name] = compare_open_loop(env, ref, name, vecs[0], log)
     results.update(port_solved=int((first > 0).sum()), cpu_solved=int((cpu_first > 0).sum()), episodes=len(vecs))
     rounded = json.loads(json.dumps(results, default=float), parse_float=lambda x: float(f"{float(x):.3g}"))
     log("SUMMARY " + json.dumps(rounded))

@@ -25,14 +25,20 @@ def test_listed_without_metaworld_and_a_clear_import_error(monkeypatch):
 
 
 @needs_metaworld
-def test_push_back_resets_and_steps_under_jit_and_vmap():
-    env = mw.make("push-back")
+@pytest.mark.parametrize("task", mw.REGISTERED)
+def test_task_resets_and_steps_under_jit_and_vmap(task):
+    env = mw.make(task)
     assert env.spec.observation_shape == (39,) and env.spec.action_size == 4 and env.spec.episode_length == 500
-    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 3))
-    assert not np.allclose(s.obs[0], s.obs[1])                       # object and goal re-drawn per episode
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 2))
+    assert not np.allclose(s.obs[0], s.obs[1])                       # the random vector is re-drawn per episode
+    np.testing.assert_array_equal(s.obs[:, 18:36], s.obs[:, :18])    # reset: the previous frame is this one
     step = jax.jit(jax.vmap(env.step))
-    for _ in range(3):
-        s = step(s, jnp.tile(jnp.array([0.1, 0.2, 0.0, 1.0]), (3, 1)))
+    for a in ([0.0, 0.0, -1.0, 1.0], [1.0, 1.0, 0.0, -1.0]):
+        prev = s
+        s = step(s, jnp.tile(jnp.array(a), (2, 1)))
+    np.testing.assert_array_equal(s.obs[:, 18:36], prev.obs[:, :18])  # frame stacking
     r = np.asarray(s.reward)
     assert np.isfinite(np.asarray(s.obs)).all() and ((r >= 0) & (r <= 10)).all()
-    assert {"success", "obj_to_target"} <= set(s.info)
+    assert set(s.info) == set(env.info_keys) and not np.asarray(s.info["success"]).any()
+    # the hand moved with the mocap: +x+y after -z (action_scale 0.01 per step, the weld lags a little)
+    assert (np.asarray(s.obs[:, 0:2] - prev.obs[:, 0:2]) > 0).all()
