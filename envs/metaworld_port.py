@@ -1,4 +1,5 @@
-"""Meta-World (v3) tasks on MuJoCo MJX: a first port (issue 7), with only ``push-back`` so far.
+"""Meta-World (v3) tasks on MuJoCo MJX (issue 7): the paper's eight, those checked against CPU Meta-World
+registered as ``envs.make("metaworld-<task>")`` (``REGISTERED``; docs/metaworld-notes.md has the numbers).
 
 Meta-World's tasks are a Sawyer arm driven by a mocap body welded to its hand: an action ``(dx, dy, dz, grip)``
 moves the mocap target by ``action[:3] * action_scale`` (clipped to the task's hand box) and sets the two finger
@@ -7,33 +8,32 @@ never terminate. This module reads the task XMLs (and their meshes and textures)
 package, without importing it (``importlib.util.find_spec``), and reimplements the rest in JAX:
 
 - the model: Meta-World's own XML, with its weld rewritten the way ``SawyerMocapBase.reset_mocap_welds`` does,
-  and every contact switched off except those of the task's object with the few geoms it touches (for push-back
-  the block with the table, the two finger pads, the two claws and the four retaining walls: 9 box-box pairs,
-  36 MJX contact slots instead of 180). The Sawyer's other colliders never touch the block in push-back (its
-  gripper-base mesh stays more than 4 cm above the table top, since the mocap keeps the hand at z >= 0.05).
-  MJX's box-box collider keeps only penetrating points, so the fingers' 1 mm contact margin would never act:
-  those boxes are inflated by their margin instead (``_inflate_margins``); without that the fingers land on the
-  block differently and Meta-World's scripted policy solves 5 of 10 episodes instead of 10 of 10;
-- reset: the hand's 50-step move to ``hand_init_pos`` always starts from ``mj_resetData``, so it is run once,
-  on MJX, when the env is built (about 15 s of compiling; ``hand_reset="c"`` uses MuJoCo's C engine instead);
-  each episode then samples Meta-World's random vector (object x-y and goal x-y, re-drawn while they are closer
-  than 0.15) and places the block;
-- the observation (39): hand position, gripper opening, object position and scipy-ordered (x, y, z, w) quaternion
-  padded to 14, the same 18 numbers of the previous step, and the goal (zeros with ``goal_observable=False``),
-  clipped as Meta-World clips it;
-- the reward (Meta-World's "v2" reward of ``SawyerPushBackEnvV3.compute_reward``) and ``info["success"]``
-  (object within 0.07 of the goal), in jnp, float32.
+  and every contact switched off except the pairs that touch in CPU Meta-World (a census of scripted and random
+  episodes, notes section 7): for push-back the block with the table, the pads, the claws and the four walls, 36
+  MJX contact slots instead of 180. Three changes make the rest collide in MJX, each a deliberate difference:
+  boxes with a contact margin (the fingers, 1 mm) are grown by it, since MJX's box-box collider keeps only
+  penetrating points (without it push-back's scripted policy solves 5 of 10 instead of 10 of 10); the gripper-base
+  mesh (6693 vertices) becomes its bounding box where it touches things; cylinders become 16-sided prisms, since
+  MJX has no cylinder-box collider;
+- reset: the hand's 50-step move to ``hand_init_pos`` always starts from ``mj_resetData``, so it is run once per
+  task, on MJX, when the first env is built (about 15 s of compiling; ``hand_reset="c"`` uses MuJoCo's C engine
+  instead); each episode then samples Meta-World's random vector (re-drawn under the task's own condition), places
+  the object and moves the task's bodies (``model.body_pos``, carried in the state, so every vmapped episode has
+  its own);
+- the observation (39): hand position, gripper opening, object position and quaternion padded to 14, the same 18
+  numbers of the previous step, and the goal (zeros with ``goal_observable=False``), clipped as Meta-World clips it;
+- the reward (Meta-World's "v2" reward, each task's ``compute_reward`` and caging reward) and ``info["success"]``,
+  in jnp, float32.
 
 On a CPU, run with ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``: with jaxlib 0.10.2's CPU fusion emitters
 one step of this model takes about 0.4 s instead of 2-4 ms (even ``mjx.kinematics`` alone takes 0.35 s).
 
-One Meta-World quirk is kept on purpose: ``SawyerXYZEnv.__init__`` stores ``init_left_pad``/``init_right_pad`` as
-views of ``data.xpos``, so the "initial" pad positions of the caging reward are in fact the current ones; this
-port uses the current pad positions too, which is what Meta-World computes.
+Meta-World's quirks are kept on purpose, e.g.: ``SawyerXYZEnv.__init__`` stores ``init_left_pad``/``init_right_pad``
+as views of ``data.xpos``, so the "initial" pad positions of the caging rewards are in fact the current ones.
 
-Not reproduced: ``info["grasp_success"]`` (it needs the contact forces between both pads and the block), and the
-"v1" reward. Requires ``metaworld`` (3.1.1; it pins mujoco 3.3.0, so install it with ``--no-deps`` beside
-mujoco-mjx) at construction time only; importing this module does not need it.
+Not reproduced: ``info["grasp_success"]`` where it needs contact forces, and the "v1" rewards. Requires
+``metaworld`` (3.1.1; it pins mujoco 3.3.0, so install it with ``--no-deps`` beside mujoco-mjx) at construction
+time only; importing this module does not need it.
 """
 from __future__ import annotations
 
@@ -948,7 +948,8 @@ class ButtonPressTopdown(SawyerMJX):
 TASKS = {"push-back": PushBack, "sweep-into": SweepInto, "peg-insert-side": PegInsertSide, "plate-slide": PlateSlide,
          "soccer": Soccer, "peg-unplug-side": PegUnplugSide, "coffee-push": CoffeePush,
          "button-press-topdown": ButtonPressTopdown}
-REGISTERED = ("push-back", "sweep-into")
+REGISTERED = ("push-back", "sweep-into", "plate-slide", "soccer", "peg-unplug-side", "coffee-push",
+              "button-press-topdown")
 
 
 def make(task: str, **options) -> SawyerMJX:

@@ -92,7 +92,8 @@ def draw_rand_vecs(env, n: int, seed: int) -> np.ndarray:
     """Meta-World's own sampler (``_get_state_rand_vec`` with the vector unfrozen), seeded; a task whose
     ``reset_model`` re-draws (push-back: object and goal too close) leaves the accepted vector in ``_last_rand_vec``."""
     env._freeze_rand_vec = False
-    env.reset(seed=seed)
+    env.seeded_rand_vec = False          # then _get_state_rand_vec draws from numpy's global generator: seed that
+    np.random.seed(seed)
     vecs = []
     for _ in range(n):
         env.reset()
@@ -277,16 +278,18 @@ def compare(args):
     rdev = np.abs(obs0 - ref["init_obs"]).max(1)
     log(f"reset from {len(vecs)} random vectors: obs max |diff| {rdev.max():.2e} (median {np.median(rdev):.1e})")
     results = {"task": task, "reset_obs": rdev.max()}
-    t0 = time.time()
-    first = port_closed_loop(env, vecs, load_policy(task))
-    cpu_first = ref["first_success"]
-    log(f"closed loop, scripted policy, same {len(vecs)} random vectors: port solves {int((first > 0).sum())}/"
-        f"{len(vecs)}, CPU {int((cpu_first > 0).sum())}/{len(vecs)} ({time.time() - t0:.0f} s)")
-    log(f"  first-success steps port {first.tolist()}")
-    log(f"  first-success steps CPU  {cpu_first.tolist()}")
-    for name in ("scripted", "random"):
+    if not args.open_loop_only:
+        t0 = time.time()
+        first = port_closed_loop(env, vecs, load_policy(task))
+        cpu_first = ref["first_success"]
+        log(f"closed loop, scripted policy, same {len(vecs)} random vectors: port solves {int((first > 0).sum())}/"
+            f"{len(vecs)}, CPU {int((cpu_first > 0).sum())}/{len(vecs)} ({time.time() - t0:.0f} s)")
+        log(f"  first-success steps port {first.tolist()}")
+        log(f"  first-success steps CPU  {cpu_first.tolist()}")
+        results.update(port_solved=int((first > 0).sum()), cpu_solved=int((cpu_first > 0).sum()))
+    for name in () if args.closed_loop_only else ("scripted", "random"):
         results[name] = compare_open_loop(env, ref, name, vecs[0], log)
-    results.update(port_solved=int((first > 0).sum()), cpu_solved=int((cpu_first > 0).sum()), episodes=len(vecs))
+    results["episodes"] = len(vecs)
     rounded = json.loads(json.dumps(results, default=float), parse_float=lambda x: float(f"{float(x):.3g}"))
     log("SUMMARY " + json.dumps(rounded))
     if args.out:
@@ -303,6 +306,8 @@ def main():
     g.add_argument("--dump", help="run CPU Meta-World and write this .npz (reference venv, mujoco 3.3.0)")
     g.add_argument("--ref", help="compare the port against this .npz (jerl's venv)")
     p.add_argument("--out", help="also write the report to this file")
+    p.add_argument("--closed-loop-only", action="store_true", help="with --ref: only the reset and closed-loop checks")
+    p.add_argument("--open-loop-only", action="store_true", help="with --ref: skip the closed-loop check")
     args = p.parse_args()
     dump(args) if args.dump else compare(args)
 
