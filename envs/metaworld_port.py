@@ -948,7 +948,7 @@ class ButtonPressTopdown(SawyerMJX):
 TASKS = {"push-back": PushBack, "sweep-into": SweepInto, "peg-insert-side": PegInsertSide, "plate-slide": PlateSlide,
          "soccer": Soccer, "peg-unplug-side": PegUnplugSide, "coffee-push": CoffeePush,
          "button-press-topdown": ButtonPressTopdown}
-REGISTERED = ("push-back", "sweep-into", "plate-slide", "soccer", "peg-unplug-side", "coffee-push",
+REGISTERED = ("push-back", "sweep-into", "peg-insert-side", "plate-slide", "soccer", "peg-unplug-side", "coffee-push",
               "button-press-topdown")
 
 
