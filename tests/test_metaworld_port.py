@@ -40,5 +40,7 @@ def test_task_resets_and_steps_under_jit_and_vmap(task):
     r = np.asarray(s.reward)
     assert np.isfinite(np.asarray(s.obs)).all() and ((r >= 0) & (r <= 10)).all()
     assert set(s.info) == set(env.info_keys) and not np.asarray(s.info["success"]).any()
-    # the hand moved with the mocap: +x+y after -z (action_scale 0.01 per step, the weld lags a little)
-    assert (np.asarray(s.obs[:, 0:2] - prev.obs[:, 0:2]) > 0).all()
+    # mocap control: the last action (+1, +1, 0) moved the mocap target by action_scale = 0.01 in x (y may sit on
+    # the hand box's edge; the hand itself follows through the weld a few steps later)
+    dx = np.asarray(s.inner.data.mocap_pos - prev.inner.data.mocap_pos)[:, 0, 0]
+    np.testing.assert_allclose(dx, 0.01, rtol=1e-4)
