@@ -1,23 +1,46 @@
-"""The first Meta-World task on MJX (envs/metaworld_port.py, push-back). Needs the metaworld package for its XMLs
-(``pip install --no-deps metaworld==3.1.1``): skipped where it is not installed (the CI machine); the fidelity
-check against CPU Meta-World is not automated yet (issue 7)."""
+"""The Meta-World tasks on MJX (envs/metaworld_port.py). Building one needs the metaworld package for its XMLs
+(``pip install --no-deps metaworld==3.1.1``): those tests are skipped where it is not installed (the CI machine).
+The registry listing and the ImportError are checked everywhere. On a CPU run them with
+``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` (about 100x faster for this model)."""
+import importlib.util
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("metaworld")
-from envs import metaworld_port as mw  # noqa: E402
+import envs
+from envs import metaworld_port as mw
+
+needs_metaworld = pytest.mark.skipif(importlib.util.find_spec("metaworld") is None,
+                                     reason="metaworld is not installed (pip install --no-deps metaworld==3.1.1)")
 
 
-def test_push_back_resets_and_steps_under_jit_and_vmap():
-    env = mw.make("push-back")
+def test_listed_without_metaworld_and_a_clear_import_error(monkeypatch):
+    assert "metaworld-push-back" in envs.names()
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "metaworld" else real(name, *a))
+    with pytest.raises(ImportError, match=r"pip install --no-deps metaworld==3\.1\.1"):
+        envs.make("metaworld-push-back")
+
+
+@needs_metaworld
+@pytest.mark.parametrize("task", mw.REGISTERED)
+def test_task_resets_and_steps_under_jit_and_vmap(task):
+    env = mw.make(task)
     assert env.spec.observation_shape == (39,) and env.spec.action_size == 4 and env.spec.episode_length == 500
-    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 3))
-    assert not np.allclose(s.obs[0], s.obs[1])                       # object and goal re-drawn per episode
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 2))
+    assert not np.allclose(s.obs[0], s.obs[1])                       # the random vector is re-drawn per episode
+    np.testing.assert_array_equal(s.obs[:, 18:36], s.obs[:, :18])    # reset: the previous frame is this one
     step = jax.jit(jax.vmap(env.step))
-    for _ in range(3):
-        s = step(s, jnp.tile(jnp.array([0.1, 0.2, 0.0, 1.0]), (3, 1)))
+    for a in ([0.0, 0.0, -1.0, 1.0], [1.0, 1.0, 0.0, -1.0]):
+        prev = s
+        s = step(s, jnp.tile(jnp.array(a), (2, 1)))
+    np.testing.assert_array_equal(s.obs[:, 18:36], prev.obs[:, :18])  # frame stacking
     r = np.asarray(s.reward)
     assert np.isfinite(np.asarray(s.obs)).all() and ((r >= 0) & (r <= 10)).all()
-    assert {"success", "obj_to_target"} <= set(s.info)
+    assert set(s.info) == set(env.info_keys) and not np.asarray(s.info["success"]).any()
+    # mocap control: the last action (+1, +1, 0) moved the mocap target by action_scale = 0.01 in x (y may sit on
+    # the hand box's edge; the hand itself follows through the weld a few steps later)
+    dx = np.asarray(s.inner.data.mocap_pos - prev.inner.data.mocap_pos)[:, 0, 0]
+    np.testing.assert_allclose(dx, 0.01, rtol=1e-4)
