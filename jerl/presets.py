@@ -1,7 +1,8 @@
 """The paper's algorithms as short compositions of mechanisms, and its per-task settings as data.
 
 A preset is ``(Config fields, HParams overrides)``. Per-task numbers come from the authors' release
-(``evorainbow-spec.md``): pop 5, H 200, sigma_init 1e-3, damp_limit 1e-5; Table 8/9 for the rest.
+(``evorainbow-spec.md``): pop 5, H 200, sigma_init 1e-3, damp_limit 1e-5; the paper's Tables 8 and 9 for the
+mazes, MinAtar and Meta-World.
 """
 from __future__ import annotations
 
@@ -22,6 +23,14 @@ EVORAINBOW_TASKS = {
     "space-invaders": (0.4, 1e-2, 0.1),
     "breakout": (0.4, 1e-3, 0.1),
     "asterix": (0.8, 1e-2, 0.3),
+    "metaworld-plate-slide": (0.2, 1e-2, 0.1),
+    "metaworld-peg-unplug-side": (0.8, 1e-2, 0.3),
+    "metaworld-coffee-push": (0.2, 1e-4, 0.3),
+    "metaworld-push-back": (0.2, 1e-4, 1.0),
+    "metaworld-soccer": (0.2, 1e-2, 0.3),
+    "metaworld-peg-insert-side": (0.8, 1e-1, 0.1),
+    "metaworld-sweep-into": (0.8, 1e-1, 0.1),
+    "metaworld-button-press-topdown": (0.8, 1e-3, 0.1),
 }
 # task -> (noise magnitude, tau_EA[, gamma]) of EvoRainbow-Exp (theta = 1: never the surrogate)
 EVORAINBOW_EXP_TASKS = {
@@ -38,6 +47,14 @@ EVORAINBOW_EXP_TASKS = {
     "space-invaders": (1e-2, 0.3),
     "breakout": (1e-3, 0.3),
     "asterix": (1e-3, 0.1),
+    "metaworld-plate-slide": (1e-1, 0.1),
+    "metaworld-peg-unplug-side": (1e-4, 1.0),
+    "metaworld-coffee-push": (1e-5, 1.0),
+    "metaworld-push-back": (1e-5, 0.3),
+    "metaworld-soccer": (1e-3, 1.0),
+    "metaworld-peg-insert-side": (1e-3, 0.1),
+    "metaworld-sweep-into": (1e-2, 1.0),
+    "metaworld-button-press-topdown": (1e-2, 0.1),
 }
 # Tasks the paper does not cover get the middle of its grids.
 DEFAULT_EVORAINBOW = (0.5, 1e-3, 0.1)
@@ -52,6 +69,11 @@ MAZE_TASKS = {
     "ant-maze": dict(horizon=200),
 }
 MAZE_DEFAULTS = dict(learner="sac", inject_every=10, hidden=(256, 256), critic_hidden=(256, 256), batch_size=256)
+
+# Meta-World (the paper's manipulation tasks, episodes of 500 steps): SAC is the RL part as on the mazes (the
+# paper's Section 4), with the same injection period, networks and H = a fifth of the episode.
+MANIPULATION_TASKS = tuple(t for t in EVORAINBOW_TASKS if t.startswith("metaworld-"))
+MANIPULATION_DEFAULTS = dict(MAZE_DEFAULTS, horizon=100)
 
 # MinAtar: DQN is the RL part (MinAtar's reference network: the conv torso + 128 units is the shared
 # representation, a genome is the Q head), injection every 10 generations, the reference DQN's batch, warm-up and
@@ -84,10 +106,15 @@ def _dqn(env):
                 inject_every=0, use_pevfa=False), {}
 
 
+def _not_td3(env):
+    """Tasks whose RL part is SAC (mazes, Meta-World) or DQN (MinAtar): jerl's PeVFA is TD3's, so the shared
+    architecture runs without it there, and the RL actor is injected every 10 generations."""
+    return env in MAZE_TASKS or env in MANIPULATION_TASKS or env in MINATAR_TASKS
+
+
 def _evorainbow(env):
     theta, damp, tau = EVORAINBOW_TASKS.get(env, DEFAULT_EVORAINBOW)
-    # jerl's PeVFA is TD3's: with SAC (the mazes) and DQN (MinAtar) the shared architecture runs without it.
-    other = env in MAZE_TASKS or env in MINATAR_TASKS
+    other = _not_td3(env)
     return (dict(architecture="shared", ea="cem", pop_size=5, surrogate="critic_hstep", soft_update=True,
                  use_pevfa=not other, **({} if other else {"inject_every": 1})),
             {"theta": theta, "cem.damp_init": damp, "tau_ea": tau})
@@ -99,7 +126,7 @@ def _evorainbow_exp(env):
     if gamma:
         hp["td3.gamma"] = gamma[0]
     return (dict(architecture="private", ea="cem", pop_size=5, surrogate="none", soft_update=True,
-                 use_pevfa=False, **({} if env in MAZE_TASKS or env in MINATAR_TASKS else {"inject_every": 1})),
+                 use_pevfa=False, **({} if _not_td3(env) else {"inject_every": 1})),
             hp)
 
 
@@ -204,6 +231,8 @@ def make(algo: str, env: str, **config_overrides) -> tuple[Config, HParams]:
         raise ValueError(f"unknown algo {algo!r}: algo must be one of {', '.join(names())}")
     fields, hp_overrides = PRESETS[algo](env)
     family = {**MAZE_DEFAULTS, **MAZE_TASKS[env]} if env in MAZE_TASKS else {}
+    if env in MANIPULATION_TASKS:
+        family = dict(MANIPULATION_DEFAULTS)
     if env in MINATAR_TASKS:
         family = dict(MINATAR_DEFAULTS)
     fields = {**SMALL_TASKS.get(env, {}), **family, **fields, **config_overrides}

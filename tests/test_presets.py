@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 
+import envs
 from jerl import presets
 
 
@@ -82,3 +83,25 @@ def test_every_preset_runs_generations_vmapped_over_seeds(algo):
     for name in ("rl_test_return", "critic_loss"):
         v = np.asarray(metrics[name])
         assert np.isfinite(v[~np.isnan(v)]).all() and (~np.isnan(v)).any(), (algo, name, v)
+
+
+# Meta-World rows of Tables 8 and 9, typed in from the paper (task, noise, tau, p | noise, tau of EvoRainbow-Exp).
+METAWORLD_TABLES = [("plate-slide", 1e-2, 0.1, 0.2, 1e-1, 0.1), ("peg-unplug-side", 1e-2, 0.3, 0.8, 1e-4, 1.0),
+                    ("coffee-push", 1e-4, 0.3, 0.2, 1e-5, 1.0), ("push-back", 1e-4, 1.0, 0.2, 1e-5, 0.3),
+                    ("soccer", 1e-2, 0.3, 0.2, 1e-3, 1.0), ("peg-insert-side", 1e-1, 0.1, 0.8, 1e-3, 0.1),
+                    ("sweep-into", 1e-1, 0.1, 0.8, 1e-2, 1.0), ("button-press-topdown", 1e-3, 0.1, 0.8, 1e-2, 0.1)]
+
+
+@pytest.mark.parametrize("task,damp,tau,p,exp_damp,exp_tau", METAWORLD_TABLES)
+def test_metaworld_tables_8_and_9_with_sac(task, damp, tau, p, exp_damp, exp_tau):
+    env = f"metaworld-{task}"
+    assert env in envs.names()                       # the preset names a registered task
+    config, hp = presets.make("evorainbow", env)
+    assert (float(hp.theta), float(hp.tau_ea)) == (p, tau) and float(hp.cem.damp_init) == pytest.approx(damp)
+    assert config.learner == "sac" and config.architecture == "shared" and not config.use_pevfa
+    assert config.inject_every == 10 and config.horizon == 100 and config.surrogate == "critic_hstep"
+    config, hp = presets.make("evorainbow-exp", env)
+    assert float(hp.theta) == 1.0 and float(hp.tau_ea) == exp_tau
+    assert float(hp.cem.damp_init) == pytest.approx(exp_damp)
+    assert config.learner == "sac" and config.architecture == "private" and config.inject_every == 10
+    assert presets.make("sac", env)[0].learner == "sac"
