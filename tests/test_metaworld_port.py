@@ -44,3 +44,32 @@ def test_task_resets_and_steps_under_jit_and_vmap(task):
     # the hand box's edge; the hand itself follows through the weld a few steps later)
     dx = np.asarray(s.inner.data.mocap_pos - prev.inner.data.mocap_pos)[:, 0, 0]
     np.testing.assert_allclose(dx, 0.01, rtol=1e-4)
+
+
+FIDELITY_REF = __import__("pathlib").Path(__file__).parent / "data" / "metaworld-push-back-30.npz"
+
+
+def _fidelity_tool():
+    path = FIDELITY_REF.parents[2] / "experiments" / "metaworld_fidelity.py"
+    spec = importlib.util.spec_from_file_location("metaworld_fidelity", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@needs_metaworld
+def test_push_back_follows_cpu_metaworld_on_a_short_sequence():
+    """The fidelity check on a short sequence, against a committed recording of CPU Meta-World 3.1.1 on its pinned
+    MuJoCo 3.3.0 (``experiments/metaworld_fidelity.py --task push-back --episodes 2 --steps 30 --dump``): the port's
+    reset from the same random vectors, and 30 scripted and 30 random steps from Meta-World's physics state. In
+    those steps the gripper does not reach the block, where the port matches to float32 precision (the block's
+    resting height differs by 3e-5 m; docs/metaworld-notes.md)."""
+    ref = np.load(FIDELITY_REF)
+    env = mw.make("push-back")
+    obs0 = jax.jit(jax.vmap(lambda v: env.reset_to(v)[1]))(jnp.asarray(ref["rand_vecs"], jnp.float32))
+    assert np.abs(np.asarray(obs0) - ref["init_obs"]).max() < 1e-4
+    tool = _fidelity_tool()
+    for name in ("scripted", "random"):
+        res = tool.compare_open_loop(env, ref, name, ref["rand_vecs"][0], lambda msg: None)
+        assert res["hand"] < 1e-4 and res["obj"] < 2e-4 and res["reward"] < 1e-3, (name, res)
+        assert res["success_mismatch"] == 0 and res["one_step_obj"] < 2e-4, (name, res)
