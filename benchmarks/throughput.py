@@ -26,7 +26,7 @@ import envs  # noqa: E402
 from jerl import presets  # noqa: E402
 from jerl.algorithm import ERL  # noqa: E402
 from jerl.replay import replay_add, replay_init  # noqa: E402
-from jerl.train import make_train, stack_hparams, train  # noqa: E402
+from jerl.train import make_train, stack_hparams  # noqa: E402
 
 
 def best_of(fn, repeats=3):
@@ -94,17 +94,6 @@ def td3_updates(env_name, algo, seeds_list, n_updates, config_overrides):
     return rows
 
 
-def full_run(env_name, algo, seeds, frames, config_overrides):
-    config, hp = presets.make(algo, env_name, frames=frames, **config_overrides)
-    _, summary = train(config, hp, list(range(seeds)), out_dir=None, progress=None)
-    gens = np.asarray(summary["generations"])
-    return {"algo": algo, "seeds": seeds, "frames_per_seed": frames,
-            "wall_s": summary["wall_s"], "first_chunk_s_incl_compile": summary["first_chunk_s_incl_compile"],
-            "frames_per_s_total": summary["frames_per_s"],
-            "frames_per_s_after_first_chunk": summary["frames_per_s_after_first_chunk"], "generations": gens.tolist(),
-            "rl_return_mean": summary["rl_return_mean"]}
-
-
 def _compiled(fn, *args):
     t = time.perf_counter()
     exe = fn.lower(*args).compile()
@@ -112,26 +101,41 @@ def _compiled(fn, *args):
 
 
 def _until_frames(fn, states, frames):
-    """Call ``fn`` (a compiled step or chunk) until every run has ``frames`` frames; (states, seconds, calls)."""
-    t, calls = time.perf_counter(), 0
+    """Call ``fn`` (a compiled step or chunk) until every run has ``frames`` frames; (states, seconds, last
+    metrics, calls)."""
+    t, calls, m = time.perf_counter(), 0, None
     while int(np.asarray(states.frames).min()) < frames:
         states, m = fn(states)
         jax.block_until_ready(m)
         calls += 1
-    return states, time.perf_counter() - t, calls
+    return states, time.perf_counter() - t, m, calls
+
+
+def _last_active(metrics, key):
+    """Per run, the value of ``key`` in the last generation that ran in this chunk."""
+    values, active = np.asarray(metrics[key]), np.asarray(metrics["active"])
+    out = []
+    for v, a in zip(values, active):
+        idx = np.flatnonzero(a)
+        out.append(float(v[idx[-1]]) if idx.size else float("nan"))
+    return out
 
 
 def scan_loop(env_name, algo, seeds, frames, config_overrides):
     """jerl's own program (``make_train``: chunks of a scanned, vmapped generation step), compiled ahead of time
-    so that the rate excludes compilation; no logging or checkpoints."""
+    so that the rate excludes compilation; no logging or checkpoints. One compile of the chunk (plus the small
+    init): the whole-run figure costs no more compiles than the plain loop it is compared with."""
     config, hp = presets.make(algo, env_name, frames=frames, **config_overrides)
     _, init, run_chunk = make_train(config)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     states = init(keys, stack_hparams([hp] * seeds))
     chunk, compile_s = _compiled(run_chunk, states)
-    states, wall, chunks = _until_frames(chunk, states, frames)
-    return {"wall_s": wall, "compile_s": compile_s, "chunks": chunks,
-            "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall}
+    states, wall, metrics, chunks = _until_frames(chunk, states, frames)
+    rl = [r for r in _last_active(metrics, "rl_test_return") if np.isfinite(r)] if "rl_test_return" in metrics else []
+    return {"algo": algo, "seeds": seeds, "frames_per_seed": frames, "wall_s": wall, "compile_s": compile_s,
+            "chunks": chunks, "generations": np.asarray(states.generation).tolist(),
+            "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall,
+            "rl_test_return_mean": float(np.mean(rl)) if rl else float("nan")}
 
 
 def plain_loop(env_name, algo, seeds, frames, config_overrides):
@@ -142,16 +146,17 @@ def plain_loop(env_name, algo, seeds, frames, config_overrides):
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     states = jax.jit(jax.vmap(erl.init))(keys, stack_hparams([hp] * seeds))
     step, compile_s = _compiled(jax.jit(jax.vmap(erl.step)), states)
-    states, wall, gens = _until_frames(step, states, frames)
+    states, wall, _, gens = _until_frames(step, states, frames)
     return {"algo": algo, "seeds": seeds, "generations": gens, "wall_s": wall, "compile_s": compile_s,
             "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall if wall > 0 else float("nan")}
 
 
-def bound(run: dict, env_rows: list, update_rows: list, episode_length: int, batch: int) -> dict:
+def bound(run: dict, env_rows: list, update_rows: list, episode_length: int, batch: int, untrained: int) -> dict:
     """The physical floor of a run measured in the same process: its generations times the episode length (every
     generation's rollout runs until its longest episode ends; on Ant the RL and test episodes usually last the
     full T) times the batched env-step latency at the nearest measured batch size, plus its gradient updates (one
-    per stored frame) over the learner's measured rate for that many seeds."""
+    per stored frame once training has started: the ``untrained`` warm-up frames get none) over the learner's
+    measured rate for that many seeds."""
     step = min(env_rows, key=lambda r: abs(r["batch"] - batch))
     upd = [r for r in update_rows if r["algo"] == run["algo"]]
     if not upd:
@@ -159,7 +164,7 @@ def bound(run: dict, env_rows: list, update_rows: list, episode_length: int, bat
     upd = min(upd, key=lambda r: abs(r["seeds"] - run["seeds"]))
     gens = max(run["generations"])
     env_s = gens * episode_length * step["ms_per_batched_step"] / 1e3
-    learn_s = run["frames_per_seed"] / upd["updates_per_s_per_seed"]
+    learn_s = max(run["frames_per_seed"] - untrained, 0) / upd["updates_per_s_per_seed"]
     return {"bound_s": env_s + learn_s, "bound_env_s": env_s, "bound_learner_s": learn_s,
             "bound_batch_measured": step["batch"]}
 
@@ -176,7 +181,8 @@ def main():
     p.add_argument("--run-seeds", type=int, default=3)
     p.add_argument("--algos", nargs="+", default=["td3", "evorainbow", "evorainbow-exp"])
     p.add_argument("--run-algos", nargs="+", default=None,
-                   help="algorithms timed as whole runs (default: --algos; each costs three compiles)")
+                   help="algorithms timed as whole runs (default: --algos; each costs two compiles: the scanned chunk and "
+                        "the plain loop's step)")
     p.add_argument("--no-runs", action="store_true", help="skip the whole-run measurements")
     p.add_argument("--no-plain", action="store_true", help="skip the plain-loop comparison")
     p.add_argument("--quick", action="store_true", help="tiny sizes for a smoke test on a CPU")
@@ -212,20 +218,18 @@ def main():
     save()
     result["runs"] = []
     for algo in [] if a.no_runs else (a.run_algos or a.algos):
-        r = full_run(a.env, algo, a.run_seeds, a.run_frames, overrides)
+        r = scan_loop(a.env, algo, a.run_seeds, a.run_frames, overrides)
         config, _ = presets.make(algo, a.env, **overrides)
         erl = ERL(config)
-        r.update(bound(r, result["env_steps"], result["updates"], erl.env.spec.episode_length, erl.batch_size))
+        r.update(bound(r, result["env_steps"], result["updates"], erl.env.spec.episode_length, erl.batch_size,
+                       max(config.warmup_frames, config.learning_starts)))
         if not a.no_plain:
-            r["scan_loop"] = scan_loop(a.env, algo, a.run_seeds, a.run_frames, overrides)
             r["plain_loop"] = plain_loop(a.env, algo, a.run_seeds, a.run_frames, overrides)
         result["runs"].append(r)
         save()
         line = (f"run {r['algo']:<15} x{r['seeds']} seeds, {r['frames_per_seed']} frames: {r['wall_s']:.1f}s "
-                f"({r['frames_per_s_total']:,.0f} frames/s total; first chunk incl. compile "
-                f"{r['first_chunk_s_incl_compile']:.1f}s)")
+                f"({r['frames_per_s_total']:,.0f} frames/s total; compile {r['compile_s']:.1f}s)")
         if "bound_s" in r:
-            after = r["wall_s"] - r["first_chunk_s_incl_compile"]
             line += f" | bound {r['bound_s']:.1f}s (env {r['bound_env_s']:.1f} + learner {r['bound_learner_s']:.1f})"
         if "plain_loop" in r:
             pl = r["plain_loop"]
@@ -238,10 +242,9 @@ def main():
         for r in result["runs"]:
             pl = r.get("plain_loop", {}).get("frames_per_s_total", float("nan"))
             b = r.get("bound_s", float("nan"))
-            j = r.get("scan_loop", {}).get("frames_per_s_total", float("nan"))
-            wall = r.get("scan_loop", {}).get("wall_s", r["wall_s"])      # without compile where measured so
-            print(f"| {r['algo']} | {r['seeds']} | {j:,.0f} | {pl:,.0f} | {j / pl:.2f} | {wall:.1f} | "
-                  f"{b:.1f} | {wall / b:.2f} |")
+            j = r["frames_per_s_total"]
+            print(f"| {r['algo']} | {r['seeds']} | {j:,.0f} | {pl:,.0f} | {j / pl:.2f} | {r['wall_s']:.1f} | "
+                  f"{b:.1f} | {r['wall_s'] / b:.2f} |")
     if a.out:
         print(f"wrote {a.out}")
 
