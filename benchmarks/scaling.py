@@ -11,7 +11,8 @@ whole run's. On a CPU with fake devices every "device" shares the same cores, so
 harness works, not how jerl scales.
 
 ``--axis population`` and ``--axis seeds`` measure one device instead: the wall time per generation and the
-frames/s against the population size (one run per size) or against the number of vmapped seeds:
+frames/s against the population size (``--runs-per-device`` runs per size) or against the number of vmapped seeds,
+each compiled ahead of time and timed without its compile:
 
     python benchmarks/scaling.py --axis population --values 5 10 50 200 1000 --out benchmarks/results/pop.json
     python benchmarks/scaling.py --axis seeds --values 1 5 20 64 --out benchmarks/results/seeds.json
@@ -30,6 +31,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from jerl import presets  # noqa: E402
 from jerl.train import train  # noqa: E402
+from benchmarks.aot import scan_loop  # noqa: E402
 
 
 def measure(algo, env, n_devices, runs_per_device, frames, overrides):
@@ -47,17 +49,18 @@ def measure(algo, env, n_devices, runs_per_device, frames, overrides):
 
 
 def one_device_rows(a, overrides, result, save):
-    """Population size or vmapped seeds against wall time per generation, on one device."""
+    """Population size or vmapped seeds against wall time per generation, on one device. Each value is one
+    program, compiled ahead of time (``benchmarks/aot.py``), so its rate leaves the compile out."""
     name = {"population": "pop_size", "seeds": "seeds"}[a.axis]
-    print(f"{name:>8} {'frames/s':>12} {'s / generation':>14} {'generations':>11} {'1st chunk s':>11}", flush=True)
+    print(f"{name:>8} {'frames/s':>12} {'s / generation':>14} {'generations':>11} {'compile s':>10}", flush=True)
     for v in a.values:
         extra = dict(overrides, pop_size=v) if a.axis == "population" else overrides
         runs = v if a.axis == "seeds" else a.runs_per_device
-        row = measure(a.algo, a.env, 1, runs, a.frames, extra)
-        row[name] = v
+        row = scan_loop(a.env, a.algo, runs, a.frames, extra)
+        row.update({name: v, "frames_per_s": row["frames_per_s_total"]})
         result["rows"].append(row)
         print(f"{v:>8} {row['frames_per_s']:>12,.0f} {row['s_per_generation']:>14.3f} "
-              f"{max(row['generations']):>11} {row['first_chunk_s_incl_compile']:>11.1f}", flush=True)
+              f"{max(row['generations']):>11} {row['compile_s']:>10.1f}", flush=True)
         save()
 
 

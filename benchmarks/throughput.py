@@ -26,7 +26,8 @@ import envs  # noqa: E402
 from jerl import presets  # noqa: E402
 from jerl.algorithm import ERL  # noqa: E402
 from jerl.replay import replay_add, replay_init  # noqa: E402
-from jerl.train import make_train, stack_hparams  # noqa: E402
+from jerl.train import stack_hparams  # noqa: E402
+from benchmarks.aot import compiled, scan_loop, until_frames  # noqa: E402
 
 
 def best_of(fn, repeats=3):
@@ -94,50 +95,6 @@ def td3_updates(env_name, algo, seeds_list, n_updates, config_overrides):
     return rows
 
 
-def _compiled(fn, *args):
-    t = time.perf_counter()
-    exe = fn.lower(*args).compile()
-    return exe, time.perf_counter() - t
-
-
-def _until_frames(fn, states, frames):
-    """Call ``fn`` (a compiled step or chunk) until every run has ``frames`` frames; (states, seconds, last
-    metrics, calls)."""
-    t, calls, m = time.perf_counter(), 0, None
-    while int(np.asarray(states.frames).min()) < frames:
-        states, m = fn(states)
-        jax.block_until_ready(m)
-        calls += 1
-    return states, time.perf_counter() - t, m, calls
-
-
-def _last_active(metrics, key):
-    """Per run, the value of ``key`` in the last generation that ran in this chunk."""
-    values, active = np.asarray(metrics[key]), np.asarray(metrics["active"])
-    out = []
-    for v, a in zip(values, active):
-        idx = np.flatnonzero(a)
-        out.append(float(v[idx[-1]]) if idx.size else float("nan"))
-    return out
-
-
-def scan_loop(env_name, algo, seeds, frames, config_overrides):
-    """jerl's own program (``make_train``: chunks of a scanned, vmapped generation step), compiled ahead of time
-    so that the rate excludes compilation; no logging or checkpoints. One compile of the chunk (plus the small
-    init): the whole-run figure costs no more compiles than the plain loop it is compared with."""
-    config, hp = presets.make(algo, env_name, frames=frames, **config_overrides)
-    _, init, run_chunk = make_train(config)
-    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-    states = init(keys, stack_hparams([hp] * seeds))
-    chunk, compile_s = _compiled(run_chunk, states)
-    states, wall, metrics, chunks = _until_frames(chunk, states, frames)
-    rl = [r for r in _last_active(metrics, "rl_test_return") if np.isfinite(r)] if "rl_test_return" in metrics else []
-    return {"algo": algo, "seeds": seeds, "frames_per_seed": frames, "wall_s": wall, "compile_s": compile_s,
-            "chunks": chunks, "generations": np.asarray(states.generation).tolist(),
-            "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall,
-            "rl_test_return_mean": float(np.mean(rl)) if rl else float("nan")}
-
-
 def plain_loop(env_name, algo, seeds, frames, config_overrides):
     """The same algorithm as a plain Python loop over generations, each calling the jitted (vmapped) generation
     step and waiting for it: what a straightforward port would do. Compile time is kept out of the rate."""
@@ -145,8 +102,8 @@ def plain_loop(env_name, algo, seeds, frames, config_overrides):
     erl = ERL(config)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     states = jax.jit(jax.vmap(erl.init))(keys, stack_hparams([hp] * seeds))
-    step, compile_s = _compiled(jax.jit(jax.vmap(erl.step)), states)
-    states, wall, _, gens = _until_frames(step, states, frames)
+    step, compile_s = compiled(jax.jit(jax.vmap(erl.step)), states)
+    states, wall, _, gens = until_frames(step, states, frames)
     return {"algo": algo, "seeds": seeds, "generations": gens, "wall_s": wall, "compile_s": compile_s,
             "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall if wall > 0 else float("nan")}
 

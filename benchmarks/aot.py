@@ -1,0 +1,58 @@
+"""Timing jerl's own program without its compile: the chunk of scanned generations (``make_train``) is compiled
+ahead of time, then called until every run has its frames. Shared by the throughput and scaling harnesses, so
+that a measurement costs one compile of the chunk (plus the small init) instead of ``train``'s three."""
+from __future__ import annotations
+
+import time
+
+import jax
+import numpy as np
+
+from jerl import presets
+from jerl.train import make_train, stack_hparams
+
+
+def compiled(fn, *args):
+    """``fn`` (a jitted function) compiled for ``args``, and the seconds that took."""
+    t = time.perf_counter()
+    exe = fn.lower(*args).compile()
+    return exe, time.perf_counter() - t
+
+
+def until_frames(fn, states, frames):
+    """Call ``fn`` (a compiled step or chunk) until every run has ``frames`` frames; (states, seconds, last
+    metrics, calls)."""
+    t, calls, m = time.perf_counter(), 0, None
+    while int(np.asarray(states.frames).min()) < frames:
+        states, m = fn(states)
+        jax.block_until_ready(m)
+        calls += 1
+    return states, time.perf_counter() - t, m, calls
+
+
+def last_active(metrics, key):
+    """Per run, the value of ``key`` in the last generation of this chunk that ran (NaN where none did)."""
+    values, active = np.asarray(metrics[key]), np.asarray(metrics["active"])
+    out = []
+    for v, a in zip(values, active):
+        idx = np.flatnonzero(a)
+        out.append(float(v[idx[-1]]) if idx.size else float("nan"))
+    return out
+
+
+def scan_loop(env_name, algo, seeds, frames, config_overrides):
+    """jerl's program for ``seeds`` vmapped runs of ``frames`` frames each, timed without its compile; no
+    logging or checkpoints. ``s_per_generation`` counts every scanned generation (those after a run reached its
+    frames still execute, masked, until the chunk ends)."""
+    config, hp = presets.make(algo, env_name, frames=frames, **config_overrides)
+    _, init, run_chunk = make_train(config)
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    states = init(keys, stack_hparams([hp] * seeds))
+    chunk, compile_s = compiled(run_chunk, states)
+    states, wall, metrics, chunks = until_frames(chunk, states, frames)
+    rl = [r for r in last_active(metrics, "rl_test_return") if np.isfinite(r)] if "rl_test_return" in metrics else []
+    return {"algo": algo, "seeds": seeds, "frames_per_seed": frames, "pop_size": config.pop_size, "wall_s": wall,
+            "compile_s": compile_s, "chunks": chunks, "generations": np.asarray(states.generation).tolist(),
+            "s_per_generation": wall / (chunks * config.gens_per_chunk),
+            "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall,
+            "rl_test_return_mean": float(np.mean(rl)) if rl else float("nan")}
