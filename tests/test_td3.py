@@ -401,6 +401,37 @@ def test_pevfa_representation_term_only_when_ea_active():
 
 # ---- 4. learning -------------------------------------------------------------------------------------------------
 
+def test_one_pass_actor_and_representation_gradients_match_separate_losses():
+    # One differentiation gives the actor TD3's actor gradient and the representation
+    # actor_alpha * d(-Q1(s, pi_RL(s))) + w * ea_actor_alpha * d(-PeVFA.Q1(s, pi_k(s); W_k)), against plain jnp forwards.
+    td3 = TD3(SHARED, critic_hidden=(3,), batch_size=4, use_pevfa=True, pevfa_embed=4)
+    s = td3.init(jax.random.PRNGKey(0))
+    s = s.replace(actor=SHARED.init_genome(jax.random.PRNGKey(1)))      # a head of normal size, not 0.1 x
+    head = SHARED.init_genome(jax.random.PRNGKey(2))
+    batch = fixed_batch()
+    obs = batch["obs"]
+
+    def actor_ref(actor, shared):
+        return -jnp.mean(twinq_fwd(s.critic, obs, shared_actor_fwd(shared, actor, obs, jnp), jnp)[0])
+
+    def pevfa_ref(shared):
+        return -jnp.mean(td3.pevfa.apply(s.pevfa, obs, shared_actor_fwd(shared, head, obs, jnp), head)[0])
+
+    grads = jax.jit(jax.value_and_grad(losses.policy_and_representation_loss, has_aux=True),
+                    static_argnums=(6, 7, 8))
+    for alpha, ea_alpha, w, h in [(0.5, 0.7, 0.9, head), (0.0, 1.0, 1.0, head), (2.0, 1.0, 1.0, None),
+                                  (1.0, 1.0, 0.0, head)]:
+        hp = TD3Params(actor_alpha=alpha, ea_actor_alpha=ea_alpha)
+        (_, a_loss), (g_actor, g_shared) = grads((s.actor, s.shared), s, h, jnp.float32(w), batch, hp,
+                                                  SHARED, td3.critic, td3.pevfa)
+        np.testing.assert_allclose(float(a_loss), float(actor_ref(s.actor, s.shared)), rtol=1e-6)
+        assert_trees_close(g_actor, jax.grad(actor_ref)(s.actor, s.shared), rtol=1e-5, atol=1e-7)
+        pevfa_w = w * ea_alpha if h is not None else 0.0
+        want = jax.grad(lambda sh: alpha * actor_ref(s.actor, sh) + pevfa_w * pevfa_ref(sh))(s.shared)
+        assert_trees_close(g_shared, want, rtol=1e-5, atol=1e-7)
+    assert max(float(jnp.max(jnp.abs(x))) for x in jax.tree.leaves(g_shared)) > 1e-4   # not trivially zero
+
+
 def test_td3_learns_pendulum():
     # A uniformly random policy scores about -1200 to -1500 on pendulum (checked here too); TD3 (32-32 networks)
     # after 8k frames reached -175, -115, -173, -232 for seeds 0-3 on a CPU.

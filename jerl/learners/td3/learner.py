@@ -125,24 +125,26 @@ class TD3:
         metrics["critic_loss"] = c_loss
 
         def policy_update(state):
-            if self.policy_guide:
-                weight = hp.guide_weight * jnp.asarray(guide_on, jnp.float32)
-                a_loss, g_actor = jax.value_and_grad(losses.guided_actor_loss)(
-                    state.actor, state.shared, state.critic, batch, self.arch, self.critic, guide, weight)
-            else:
-                a_loss, g_actor = jax.value_and_grad(losses.actor_loss)(
-                    state.actor, state.shared, state.critic, batch, self.arch, self.critic)
             opt = dict(state.opt)
             new = {}
-            if self.arch.has_shared:
-                if self.use_pevfa:
-                    head = heads[jax.random.randint(k_rep, (), 0, heads.shape[0])]
-                    g_shared = jax.grad(losses.representation_loss)(
-                        state.shared, state, head, ea_active.astype(jnp.float32), batch, hp,
-                        self.arch, self.critic, self.pevfa)
+            head = heads[jax.random.randint(k_rep, (), 0, heads.shape[0])] if self.use_pevfa else None
+            rep_args = (state, head, ea_active.astype(jnp.float32), batch, hp, self.arch, self.critic, self.pevfa)
+            if self.arch.has_shared and not self.policy_guide:
+                # The actor's and the representation's gradients from one forward and backward pass.
+                (_, a_loss), (g_actor, g_shared) = jax.value_and_grad(
+                    losses.policy_and_representation_loss, has_aux=True)((state.actor, state.shared), *rep_args)
+            else:
+                if self.policy_guide:
+                    weight = hp.guide_weight * jnp.asarray(guide_on, jnp.float32)
+                    a_loss, g_actor = jax.value_and_grad(losses.guided_actor_loss)(
+                        state.actor, state.shared, state.critic, batch, self.arch, self.critic, guide, weight)
                 else:
-                    g_shared = jax.grad(lambda s: hp.actor_alpha * losses.actor_loss(
-                        state.actor, s, state.critic, batch, self.arch, self.critic))(state.shared)
+                    a_loss, g_actor = jax.value_and_grad(losses.actor_loss)(
+                        state.actor, state.shared, state.critic, batch, self.arch, self.critic)
+                if self.arch.has_shared:    # guided: the representation does not follow the imitation term
+                    g_shared = jax.grad(lambda shared: losses.policy_and_representation_loss(
+                        (state.actor, shared), *rep_args)[0])(state.shared)
+            if self.arch.has_shared:
                 new["shared"], opt["shared"] = _adam_step(state.shared, g_shared, opt["shared"], hp.lr_shared,
                                                           hp.max_grad_norm)
             new["actor"], opt["actor"] = _adam_step(state.actor, g_actor, opt["actor"], hp.lr_actor,

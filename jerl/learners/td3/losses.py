@@ -1,5 +1,6 @@
 """TD3's losses, written for any architecture (``act(shared, genome, obs)``) and, for the shared
-architecture, the PeVFA regression and the representation loss of ERL-Re2 / EvoRainbow."""
+architecture, the PeVFA regression and the representation loss of ERL-Re2 / EvoRainbow (with the actor's loss, in
+one differentiation)."""
 from __future__ import annotations
 
 import jax
@@ -46,9 +47,25 @@ def pevfa_loss(pevfa_params, state, head, batch, hp, arch, pevfa):
     return jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2)
 
 
-def representation_loss(shared, state, head, ea_weight, batch, hp, arch, critic, pevfa):
-    """The shared representation serves the RL head (through the critic) and the population (through the PeVFA):
-    actor_alpha * -Q1(s, pi_RL(s)) + ea_actor_alpha * -PeVFA.Q1(s, pi_k(s); W_k)."""
-    rl = actor_loss(state.actor, shared, state.critic, batch, arch, critic)
+@jax.custom_vjp
+def scale_gradient(tree, c):
+    """The identity on ``tree``, whose gradient is multiplied by ``c`` on the way back."""
+    return tree
+
+
+scale_gradient.defvjp(lambda tree, c: (tree, c),
+                      lambda c, g: (jax.tree.map(lambda t: t * c, g), jnp.zeros_like(c)))
+
+
+def policy_and_representation_loss(actor_and_shared, state, head, ea_weight, batch, hp, arch, critic, pevfa):
+    """The RL actor's loss and the shared representation's, differentiated in ONE pass (the actor term is computed
+    once for both): its gradient with respect to the actor is TD3's actor loss -Q1(s, pi_RL(s)); with respect to the
+    representation it is ERL-Re2's / EvoRainbow's representation loss
+    actor_alpha * -Q1(s, pi_RL(s)) + ea_weight * ea_actor_alpha * -PeVFA.Q1(s, pi_k(s); W_k)
+    for the head W_k (no PeVFA term where ``head`` is None). The aux value is the actor loss."""
+    actor, shared = actor_and_shared
+    rl = actor_loss(actor, scale_gradient(shared, hp.actor_alpha), state.critic, batch, arch, critic)
+    if head is None:
+        return rl, rl
     q1, _ = pevfa.apply(state.pevfa, batch["obs"], arch.act(shared, head, batch["obs"]), head)
-    return hp.actor_alpha * rl + ea_weight * hp.ea_actor_alpha * (-jnp.mean(q1))
+    return rl + ea_weight * hp.ea_actor_alpha * (-jnp.mean(q1)), rl
