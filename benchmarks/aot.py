@@ -19,11 +19,14 @@ def compiled(fn, *args):
     return exe, time.perf_counter() - t
 
 
-def until_frames(fn, states, frames):
-    """Call ``fn`` (a compiled step or chunk) until every run has ``frames`` frames; (states, seconds, last
-    metrics, calls)."""
+def until_frames(fn, states, frames, max_wall_s=None):
+    """Call ``fn`` (a compiled step or chunk) until every run has ``frames`` frames, or (with ``max_wall_s``)
+    until the next call would likely end past that many seconds; (states, seconds, last metrics, calls)."""
     t, calls, m = time.perf_counter(), 0, None
     while int(np.asarray(states.frames).min()) < frames:
+        elapsed = time.perf_counter() - t
+        if max_wall_s is not None and calls and elapsed * (calls + 1) / calls > max_wall_s:
+            break
         states, m = fn(states)
         jax.block_until_ready(m)
         calls += 1
@@ -40,18 +43,22 @@ def last_active(metrics, key):
     return out
 
 
-def scan_loop(env_name, algo, seeds, frames, config_overrides):
+def scan_loop(env_name, algo, seeds, frames, config_overrides, max_wall_s=None):
     """jerl's program for ``seeds`` vmapped runs of ``frames`` frames each, timed without its compile; no
     logging or checkpoints. ``s_per_generation`` counts every scanned generation (those after a run reached its
-    frames still execute, masked, until the chunk ends)."""
+    frames still execute, masked, until the chunk ends). With ``max_wall_s`` a run that would take longer stops
+    early: ``complete`` is False, and ``wall_s_for_frames_est`` extrapolates its rate to all ``frames``."""
     config, hp = presets.make(algo, env_name, frames=frames, **config_overrides)
     _, init, run_chunk = make_train(config)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     states = init(keys, stack_hparams([hp] * seeds))
     chunk, compile_s = compiled(run_chunk, states)
-    states, wall, metrics, chunks = until_frames(chunk, states, frames)
+    states, wall, metrics, chunks = until_frames(chunk, states, frames, max_wall_s)
     rl = [r for r in last_active(metrics, "rl_test_return") if np.isfinite(r)] if "rl_test_return" in metrics else []
+    done = int(np.asarray(states.frames).min())
     return {"algo": algo, "seeds": seeds, "frames_per_seed": frames, "pop_size": config.pop_size, "wall_s": wall,
+            "complete": done >= frames, "frames_per_seed_done": done,
+            "wall_s_for_frames_est": wall * frames / done if done else float("nan"),
             "compile_s": compile_s, "chunks": chunks, "generations": np.asarray(states.generation).tolist(),
             "s_per_generation": wall / (chunks * config.gens_per_chunk),
             "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall,

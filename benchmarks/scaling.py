@@ -56,11 +56,13 @@ def one_device_rows(a, overrides, result, save):
     for v in a.values:
         extra = dict(overrides, pop_size=v) if a.axis == "population" else overrides
         runs = v if a.axis == "seeds" else a.runs_per_device
-        row = scan_loop(a.env, a.algo, runs, a.frames, extra)
+        row = scan_loop(a.env, a.algo, runs, a.frames, extra, a.max_wall_s)
         row.update({name: v, "frames_per_s": row["frames_per_s_total"]})
         result["rows"].append(row)
         print(f"{v:>8} {row['frames_per_s']:>12,.0f} {row['s_per_generation']:>14.3f} "
-              f"{max(row['generations']):>11} {row['compile_s']:>10.1f}", flush=True)
+              f"{max(row['generations']):>11} {row['compile_s']:>10.1f}"
+              + ("" if row["complete"] else f"  (stopped at {row['frames_per_seed_done']:,} frames per run; "
+                 f"{a.frames:,} would take about {row['wall_s_for_frames_est']:.0f}s)"), flush=True)
         save()
 
 
@@ -79,6 +81,10 @@ def main():
     p.add_argument("--runs-per-device", type=int, default=4)
     p.add_argument("--frames", type=int, default=30_000, help="frames per run")
     p.add_argument("--gens-per-chunk", type=int, default=None)
+    p.add_argument("--max-wall-s", type=float, default=None,
+                   help="--axis population/seeds: stop a run that would take longer and extrapolate its wall time "
+                        "for --frames from its rate (marked in the table and JSON; warm-up frames train nothing and are "
+                        "cheaper, so give it time to get well past them)")
     p.add_argument("--quick", action="store_true", help="a tiny task for a smoke test on a CPU")
     p.add_argument("--out", default=None)
     a = p.parse_args()
