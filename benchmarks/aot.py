@@ -19,9 +19,10 @@ def compiled(fn, *args):
     return exe, time.perf_counter() - t
 
 
-def until_frames(fn, states, frames, max_wall_s=None):
+def until_frames(fn, states, frames, max_wall_s=None, on_chunk=None):
     """Call ``fn`` (a compiled step or chunk) until every run has ``frames`` frames, or (with ``max_wall_s``)
-    until the next call would likely end past that many seconds; (states, seconds, last metrics, calls)."""
+    until the next call would likely end past that many seconds; (states, seconds, last metrics, calls).
+    ``on_chunk(metrics)``, if given, sees every call's metrics (inside the timing: keep it to a host copy)."""
     t, calls, m = time.perf_counter(), 0, None
     while int(np.asarray(states.frames).min()) < frames:
         elapsed = time.perf_counter() - t
@@ -29,6 +30,8 @@ def until_frames(fn, states, frames, max_wall_s=None):
             break
         states, m = fn(states)
         jax.block_until_ready(m)
+        if on_chunk is not None:
+            on_chunk(m)
         calls += 1
     return states, time.perf_counter() - t, m, calls
 
@@ -49,7 +52,7 @@ def scan_loop(env_name, algo, seeds, frames, config_overrides, max_wall_s=None):
     frames still execute, masked, until the chunk ends). With ``max_wall_s`` a run that would take longer stops
     early: ``complete`` is False, and ``wall_s_for_frames_est`` extrapolates its rate to all ``frames``."""
     config, hp = presets.make(algo, env_name, frames=frames, **config_overrides)
-    _, init, run_chunk = make_train(config)
+    erl, init, run_chunk = make_train(config)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     states = init(keys, stack_hparams([hp] * seeds))
     chunk, compile_s = compiled(run_chunk, states)
@@ -59,7 +62,8 @@ def scan_loop(env_name, algo, seeds, frames, config_overrides, max_wall_s=None):
     return {"algo": algo, "seeds": seeds, "frames_per_seed": frames, "pop_size": config.pop_size, "wall_s": wall,
             "complete": done >= frames, "frames_per_seed_done": done,
             "wall_s_for_frames_est": wall * frames / done if done else float("nan"),
-            "compile_s": compile_s, "chunks": chunks, "generations": np.asarray(states.generation).tolist(),
+            "episode_length": erl.env.spec.episode_length, "env_batch": erl.batch_size,
+            "untrained_frames": max(config.warmup_frames, config.learning_starts), "compile_s": compile_s, "chunks": chunks, "generations": np.asarray(states.generation).tolist(),
             "s_per_generation": wall / (chunks * config.gens_per_chunk),
             "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall,
             "rl_test_return_mean": float(np.mean(rl)) if rl else float("nan")}

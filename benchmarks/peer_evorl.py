@@ -247,6 +247,8 @@ def run_jerl(a) -> dict:
     from jerl import presets
     from jerl.train import make_train, stack_hparams
 
+    from benchmarks import aot
+
     options = [("backend", a.backend if a.backend != "default" else "generalized")]
     if a.episode_length != 1000:
         options.append(("episode_length", a.episode_length))
@@ -258,17 +260,10 @@ def run_jerl(a) -> dict:
     config, hp = presets.make("cem-rl", a.env, frames=a.frames, **overrides)
     _, init, run_chunk = make_train(config)
     states = init(jax.random.split(jax.random.PRNGKey(a.seed), 1), stack_hparams([hp]))
-    t = time.perf_counter()
-    chunk = run_chunk.lower(states).compile()
-    compile_s = time.perf_counter() - t
-    ms, chunks = [], 0
-    t = time.perf_counter()
-    while int(np.asarray(states.frames).min()) < a.frames:
-        states, m = chunk(states)
-        jax.block_until_ready(m)
-        ms.append({k: np.asarray(m[k])[0] for k in ("active", "frames", "n_updates", "rl_test_return")})
-        chunks += 1
-    wall = time.perf_counter() - t
+    chunk, compile_s = aot.compiled(run_chunk, states)
+    ms = []
+    keep = lambda m: ms.append({k: np.asarray(m[k])[0] for k in ("active", "frames", "n_updates", "rl_test_return")})
+    states, wall, _, chunks = aot.until_frames(chunk, states, a.frames, on_chunk=keep)
     act = np.concatenate([m["active"] for m in ms])
     cum = np.concatenate([m["frames"] for m in ms])[act].astype(np.int64)
     n_upd = np.concatenate([m["n_updates"] for m in ms])[act].astype(np.int64)

@@ -176,10 +176,8 @@ def main():
     result["runs"] = []
     for algo in [] if a.no_runs else (a.run_algos or a.algos):
         r = scan_loop(a.env, algo, a.run_seeds, a.run_frames, overrides)
-        config, _ = presets.make(algo, a.env, **overrides)
-        erl = ERL(config)
-        r.update(bound(r, result["env_steps"], result["updates"], erl.env.spec.episode_length, erl.batch_size,
-                       max(config.warmup_frames, config.learning_starts)))
+        r.update(bound(r, result["env_steps"], result["updates"], r["episode_length"], r["env_batch"],
+                       r["untrained_frames"]))
         if not a.no_plain:
             r["plain_loop"] = plain_loop(a.env, algo, a.run_seeds, a.run_frames, overrides)
         result["runs"].append(r)
