@@ -38,7 +38,8 @@ def main():
         p.error(f"unknown env(s) {unknown}; known: {', '.join(envs.names())}")
     device = jax.devices()[0]
     result = {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
-              "python": platform.python_version(), "steps_per_scan": a.steps, "rows": []}
+              "python": platform.python_version(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+              "steps_per_scan": a.steps, "rows": []}
     print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}", flush=True)
     print(f"| env | batch | steps/s | ms per batched step | compile s |\n|---|---|---|---|---|", flush=True)
     for name in names:

@@ -159,7 +159,8 @@ def main():
 
     device = jax.devices()[0]
     result = {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
-              "python": platform.python_version(), "env": a.env, "backend": a.backend}
+              "python": platform.python_version(), "xla_flags": os.environ.get("XLA_FLAGS", ""), "env": a.env,
+              "backend": a.backend}
     print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}", flush=True)
     result["env_steps"] = env_steps(a.env, a.batches, a.steps, a.backend)
     for r in result["env_steps"]:
