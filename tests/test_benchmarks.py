@@ -1,0 +1,86 @@
+"""The throughput harness's arithmetic and loop, and one tiny end-to-end run of it (no timing is asserted: the
+numbers themselves belong in benchmarks/results, measured on the card they name)."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import types
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from benchmarks import aot  # noqa: E402
+from benchmarks.throughput import bound  # noqa: E402
+
+
+def test_bound_adds_env_latency_per_sequential_step_and_updates_over_rate():
+    env_rows = [{"batch": 1, "ms_per_batched_step": 2.0}, {"batch": 32, "ms_per_batched_step": 3.0}]
+    update_rows = [{"algo": "td3", "seeds": 1, "updates_per_s_per_seed": 100.0},
+                   {"algo": "td3", "seeds": 3, "updates_per_s_per_seed": 50.0},
+                   {"algo": "evorainbow", "seeds": 3, "updates_per_s_per_seed": 1.0}]
+    run = {"algo": "td3", "seeds": 3, "generations": [4, 5, 5], "frames_per_seed": 1500}
+    b = bound(run, env_rows, update_rows, episode_length=10, batch=30, untrained=500)
+    # Nearest measured batch (32: 3 ms) x 10 steps x the most generations any seed ran (5); then the 1000 trained
+    # frames at the 3-seed rate of this algorithm (50/s per seed).
+    assert b["bound_batch_measured"] == 32
+    assert b["bound_env_s"] == pytest.approx(5 * 10 * 3e-3)
+    assert b["bound_learner_s"] == pytest.approx(1000 / 50.0)
+    assert b["bound_s"] == pytest.approx(b["bound_env_s"] + b["bound_learner_s"])
+    assert bound({**run, "algo": "cem-rl"}, env_rows, update_rows, 10, 30, 500) == {}   # no rate measured
+
+
+class _FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def _counting_fn(clock, frames_per_call, seconds_per_call):
+    def fn(states):
+        clock.t += seconds_per_call
+        return types.SimpleNamespace(frames=states.frames + frames_per_call), {"frames": states.frames}
+    return fn
+
+
+def test_until_frames_stops_when_every_run_has_its_frames_and_shows_each_chunk(monkeypatch):
+    clock = _FakeClock()
+    monkeypatch.setattr(aot.time, "perf_counter", clock)
+    seen = []
+    states = types.SimpleNamespace(frames=np.array([0, 5]))
+    states, wall, m, calls = aot.until_frames(_counting_fn(clock, 10, 1.0), states, 35,
+                                              on_chunk=lambda m: seen.append(m["frames"].tolist()))
+    assert calls == 4 and wall == pytest.approx(4.0)        # the slower run needs 4 calls to pass 35
+    assert states.frames.tolist() == [40, 45]
+    assert seen == [[0, 5], [10, 15], [20, 25], [30, 35]]
+
+
+def test_until_frames_stops_before_a_call_that_would_pass_max_wall(monkeypatch):
+    clock = _FakeClock()
+    monkeypatch.setattr(aot.time, "perf_counter", clock)
+    states = types.SimpleNamespace(frames=np.array([0]))
+    # 1 s per call: after 2 calls the 3rd would end at 3 s > 2.5 s.
+    states, wall, _, calls = aot.until_frames(_counting_fn(clock, 10, 1.0), states, 1000, max_wall_s=2.5)
+    assert calls == 2 and states.frames.tolist() == [20]
+
+
+def test_throughput_quick_writes_a_consistent_table(tmp_path):
+    out = tmp_path / "t.json"
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "throughput.py"), "--quick",
+                           "--algos", "td3", "--out", str(out)], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["env"] == "pendulum" and [row["batch"] for row in r["env_steps"]] == [1, 16]
+    assert [(u["algo"], u["seeds"]) for u in r["updates"]] == [("td3", 1), ("td3", 2)]
+    (run,) = r["runs"]
+    assert run["algo"] == "td3" and run["seeds"] == 2 and run["complete"]
+    assert run["frames_per_seed_done"] >= run["frames_per_seed"] == 3000
+    assert run["bound_s"] == pytest.approx(run["bound_env_s"] + run["bound_learner_s"])
+    assert run["bound_learner_s"] > 0 and run["plain_loop"]["generations"] >= 1
+    assert "| td3 | 2 |" in proc.stdout
