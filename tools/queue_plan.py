@@ -1,0 +1,90 @@
+"""How long the runs of a device_slice.sh queue should take on a GPU, before spending device time on them.
+
+    python tools/queue_plan.py tools/ant-1m.queue --ms-per-step 1.4 --updates-per-s evorainbow=2300 td3=5300
+
+Per run it works out, from the preset and the flags, the expected stored frames per generation (a real
+generation: population and explorers play whole episodes; with probability 1 - theta the population plays H
+steps instead; explorers that restart play exactly one episode length), hence the generations to FRAMES, the
+sequential env steps (generations x episode length: a generation's rollout lasts until its longest episode,
+test episodes included, ends) and the gradient updates (one per stored frame after the warm-up). Episodes that
+terminate early make real runs shorter than this. The time is sequential steps x ms-per-step + updates /
+updates-per-s (the learner's per-seed rate at the run's seed count, from benchmarks/throughput.py; default for
+every algorithm with ``--updates-per-s default=...``). It is a floor, not a forecast: compilation, logging and
+checkpoint writes between chunks are left out. TD3 on Ant (tools/td3-ant-1m.queue) plans at 362 s with the H100's
+rates; the H200 run took 488 s in steady state plus 70 s to compile, so budget about 1.4x the plan.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def plan(preset_config, theta: float, episode_length: int) -> dict:
+    """Expected generations, sequential steps and updates of one run (see the module docstring)."""
+    c, T = preset_config, episode_length
+    explorers = c.num_envs * T
+    real = c.pop_size * T + explorers
+    surrogate_on = c.pop_size > 0 and c.surrogate in ("critic_hstep", "pevfa_hstep")
+    short = c.pop_size * min(c.horizon, T) + explorers
+    per_gen = theta * real + (1 - theta) * short if surrogate_on else real
+    gens = -(-c.frames // int(round(per_gen)))
+    return {"frames_per_generation": per_gen, "generations": gens, "sequential_steps": gens * T,
+            "updates": max(c.frames - max(c.warmup_frames, c.learning_starts), 0)}
+
+
+def _queue_runs(path):
+    for line in open(path):
+        if line.strip():
+            name, *flags = line.split()
+            yield name, flags
+
+
+def _flag(flags, name, default=None, many=False):
+    if name not in flags:
+        return default
+    i = flags.index(name) + 1
+    if not many:
+        return flags[i]
+    out = []
+    while i < len(flags) and not flags[i].startswith("--"):
+        out.append(flags[i])
+        i += 1
+    return out
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("queue")
+    p.add_argument("--ms-per-step", type=float, required=True, help="batched env step latency on the card")
+    p.add_argument("--updates-per-s", nargs="+", default=[], metavar="ALGO=RATE",
+                   help="per-seed learner rates; 'default=RATE' for the rest")
+    a = p.parse_args()
+    from jerl import presets
+    from jerl.algorithm import ERL
+    from jerl.cli import _parse_config
+    rates = {k: float(v) for k, v in (item.split("=", 1) for item in a.updates_per_s)}
+    total = 0.0
+    print("| run | generations | sequential steps | updates | env s | learner s | total s |\n|---|---|---|---|---|---|---|")
+    for name, flags in _queue_runs(a.queue):
+        algo, env = _flag(flags, "--algo", "evorainbow"), _flag(flags, "--env", "pendulum")
+        overrides = _parse_config(_flag(flags, "--cfg", [], many=True))
+        for flag, field in (("--num-envs", "num_envs"), ("--pop-size", "pop_size"), ("--frames", "frames")):
+            if _flag(flags, flag) is not None:
+                overrides[field] = int(_flag(flags, flag))
+        config, hp = presets.make(algo, env, **overrides)
+        T = ERL(config).env.spec.episode_length
+        r = plan(config, float(getattr(hp, "theta", 1.0)), T)
+        rate = rates.get(algo, rates.get("default"))
+        env_s = r["sequential_steps"] * a.ms_per_step / 1e3
+        learn_s = r["updates"] / rate if rate else float("nan")
+        total += env_s + learn_s
+        print(f"| {name} | {r['generations']:,} | {r['sequential_steps']:,} | {r['updates']:,} | {env_s:,.0f} | "
+              f"{learn_s:,.0f} | {env_s + learn_s:,.0f} |")
+    print(f"\nall runs, one after the other: {total:,.0f} s")
+
+
+if __name__ == "__main__":
+    main()
