@@ -160,8 +160,10 @@ class AntMaze(Env):
 
     def _info(self, d):
         dist = jnp.linalg.norm(d.qpos[:2] - self.goal)
-        return {"x_position": d.qpos[0], "y_position": d.qpos[1], "distance": dist,
-                "reached": (dist < self.goal_radius).astype(jnp.float32)}
+        reached = (dist < self.goal_radius).astype(jnp.float32)
+        # "success" is the key jerl's rollouts and test metrics read on every goal-reaching task.
+        return {"x_position": d.qpos[0], "y_position": d.qpos[1], "distance": dist, "reached": reached,
+                "success": reached}
 
     def _reset(self, key):
         kq, kv = jax.random.split(key)

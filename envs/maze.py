@@ -242,7 +242,8 @@ class PointMaze(Env):
     """D4RL maze2d's point mass in a maze given as a layout string.
 
     Observation ``[x, y, vx, vy]`` (float32; ``inner`` is the same vector).  Action ``[ax, ay]`` in [-1, 1]
-    (clipped).  ``info``: ``x``, ``y`` and ``success`` (1.0 when the ball is within 0.5 of the goal), float32.
+    (clipped).  ``info``: ``x``, ``y``, ``distance`` (to the goal) and ``success`` (1.0 when the ball is within 0.5
+    of the goal), float32.
     Reward after each step, on the new position ``p`` (as D4RL): ``dense_exp``: ``exp(-|p - goal|)``;
     ``sparse``: 1 if ``|p - goal| <= 0.5`` else 0.  The episode never terminates (D4RL's ``done`` is always False)
     unless ``terminate_on_success``; the time limit truncates it.
@@ -359,7 +360,7 @@ class PointMaze(Env):
     def _info(self, pos):
         dist = jnp.linalg.norm(pos - jnp.asarray(self.goal, jnp.float32))
         success = dist <= GOAL_RADIUS
-        return dist, {"x": pos[0], "y": pos[1], "success": success.astype(jnp.float32)}
+        return dist, {"x": pos[0], "y": pos[1], "distance": dist, "success": success.astype(jnp.float32)}
 
     def _reset(self, key):
         k_cell, k_pos, k_vel = jax.random.split(key, 3)

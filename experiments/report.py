@@ -40,20 +40,20 @@ def find_runs(root: str) -> dict[str, dict[str, str]]:
     return found
 
 
-def report(root: str, frames: float, metric: str = "best", plot: bool = True) -> dict:
+def report(root: str, frames: float, metric: str = "best", plot: bool = True, quantity: str = "return") -> dict:
     runs = find_runs(root)
     if not runs:
         raise FileNotFoundError(f"no run folders (config.json + metrics.csv) under {root}")
     out, rows = {}, []
     for task, algos in sorted(runs.items()):
-        s = scores.summarise(algos, frames, metric, use_auc=task not in FINAL_ONLY)
+        s = scores.summarise(algos, frames, metric, use_auc=task not in FINAL_ONLY, quantity=quantity)
         out[task] = s
         rows += [(task, a, s[a]) for a in sorted(s)]
         if plot:
             from jerl.plots.curves import plot_curves
-            plot_curves(s, os.path.join(root, f"curves-{task}.png"), title=task, ylabel=f"{metric} test return")
+            plot_curves(s, os.path.join(root, f"curves-{task}.png"), title=task, ylabel=f"{metric} test {quantity}")
     write_json(os.path.join(root, "scores.json"), out)
-    table = scores.format_table(rows)
+    table = scores.format_table(rows, digits=2 if quantity == "success" else 1)
     with open(os.path.join(root, "scores.md"), "w") as f:
         f.write(table + "\n")
     return {"scores": out, "table": table}
@@ -64,10 +64,12 @@ def main(argv=None):
     p.add_argument("results")
     p.add_argument("--frames", type=float, default=1_000_000, help="the frame span the scores cover")
     p.add_argument("--metric", choices=scores.METRICS, default="best")
+    p.add_argument("--quantity", choices=scores.QUANTITIES, default="return",
+                   help="score the test return, or the test episodes' success rate (mazes, Meta-World)")
     p.add_argument("--no-plot", action="store_true")
     a = p.parse_args(argv)
     print("reproduce with: python experiments/report.py " + " ".join(shlex.quote(x) for x in sys.argv[1:]))
-    r = report(a.results, a.frames, a.metric, plot=not a.no_plot)
+    r = report(a.results, a.frames, a.metric, plot=not a.no_plot, quantity=a.quantity)
     print(r["table"])
 
 

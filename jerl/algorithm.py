@@ -81,6 +81,9 @@ class ERL:
         self.n_pop = config.pop_size
         self.n_explore = config.num_envs
         self.n_test = config.num_test_episodes
+        # Goal-reaching tasks report these in ``info``; their tests then log success rates and final distances.
+        self.goal_info = {k for k in ("success", "distance")
+                          if k in jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).info}
         # The EA: init / ask / tell over flat genomes. CEM samples afresh every generation; the GAs keep a
         # population (their elites first, the last slot never an elite: where the RL actor is injected).
         self.ea = None
@@ -289,16 +292,20 @@ class ERL:
         else:
             rl_slot = worst_slot(fitness, inject) if N else s.rl_slot
 
-        test_returns = traj.returns[N + E:]
         nan = jnp.float32(jnp.nan)
+        tests = {}
+        if n_test:
+            rl_tests = slice(N + E + (n_test if N else 0), N + E + (2 * n_test if N else n_test))
+            tests = self._test_metrics(traj, rl_tests, "rl_test")
+            if N:
+                champion = self._test_metrics(traj, slice(N + E, N + E + n_test), "champion_test")
+                tests.update({k: jnp.where(s.has_champion, v, nan) for k, v in champion.items()})
         metrics = {
             "generation": s.generation, "frames": s.frames + new_frames, "rl_frames": rl_frames,
             "fitness": fitness, "used_surrogate": use_surrogate, "elite": elite, "rl_is_elite": rl_is_elite,
             "soft_update": soft, "n_updates": n_updates,
             "explore_return": traj.episode_return(slice(N, N + E)),
-            "champion_test_return": (jnp.where(s.has_champion, test_returns[:n_test].mean(), nan)
-                                     if N and n_test else nan),
-            "rl_test_return": test_returns[-n_test:].mean() if n_test else nan,
+            "champion_test_return": nan, "rl_test_return": nan, **tests,
             "params_finite": _all_finite((learner, ea)),
             "stored_frames": stored.sum().astype(jnp.int32),
             **quality,
@@ -401,7 +408,7 @@ class ERL:
     # ---- evaluation outside the training loop ----------------------------------------------------------------------
     def evaluate(self, s: State, key, episodes: int = 10):
         """Greedy returns of the RL actor (EA-Master: the CEM mean) and (with a population) of the last champion,
-        ``episodes`` each."""
+        ``episodes`` each (with success rates and final distances on goal-reaching tasks)."""
         flats = [jnp.tile(self._own_policy(s), (episodes, 1))]
         if self.n_pop:
             flats.append(jnp.tile(s.champion, (episodes, 1)))
@@ -409,7 +416,18 @@ class ERL:
         T = self.env.spec.episode_length
         traj = rollout(self.env, self._policy(s, flat, jnp.bool_(False), explorers=False), key,
                        jnp.full((flat.shape[0],), T, jnp.int32), T)
-        out = {"rl_return": traj.returns[:episodes].mean()}
+        out = self._test_metrics(traj, slice(0, episodes), "rl")
         if self.n_pop:
-            out["champion_return"] = jnp.where(s.has_champion, traj.returns[episodes:].mean(), jnp.nan)
+            champion = self._test_metrics(traj, slice(episodes, 2 * episodes), "champion")
+            out.update({k: jnp.where(s.has_champion, v, jnp.nan) for k, v in champion.items()})
+        return out
+
+    def _test_metrics(self, traj, members: slice, prefix: str) -> dict:
+        """Mean return of the test episodes in ``members`` and, on goal-reaching tasks (their ``info`` has
+        ``success`` / ``distance``), the fraction that reached the goal at some step and the mean final distance."""
+        out = {f"{prefix}_return": traj.returns[members].mean()}
+        if "success" in self.goal_info:
+            out[f"{prefix}_success"] = traj.success[members].mean(dtype=jnp.float32)
+        if "distance" in self.goal_info:
+            out[f"{prefix}_distance"] = traj.final_distance[members].mean()
         return out

@@ -33,6 +33,8 @@ class Trajectory:
     completed: jax.Array    # [B] int32 episodes that ended inside the window
     completed_return: jax.Array  # [B] sum of those episodes' returns
     final_obs: jax.Array    # [B, *obs] the observation after the last valid step (s_H for a surrogate)
+    success: jax.Array      # [B] bool: info["success"] was set on some valid step (False where the task has none)
+    final_distance: jax.Array  # [B] info["distance"] (to the goal) after the last valid step (NaN where none)
 
     def transitions(self, members: int, keep: jax.Array | None = None) -> tuple[dict, jax.Array]:
         """Rows [T*members, ...] of the first ``members`` members, and the mask of the rows that happened (and, with
@@ -75,7 +77,8 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
                terminated=zeros((), bool), truncated=zeros((), bool), valid=zeros((), bool))
     acc = dict(returns=jnp.zeros(batch), discounted=jnp.zeros(batch), length=jnp.zeros(batch, jnp.int32),
                ended=jnp.zeros(batch, bool), final_obs=states.obs, completed=jnp.zeros(batch, jnp.int32),
-               completed_return=jnp.zeros(batch), episode_return=jnp.zeros(batch))
+               completed_return=jnp.zeros(batch), episode_return=jnp.zeros(batch),
+               success=jnp.zeros(batch, bool), final_distance=_distance(states.info, batch))
     gamma = jnp.asarray(gamma, jnp.float32)
 
     def active(t, acc):
@@ -107,6 +110,8 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
             completed=acc["completed"] + finished.astype(jnp.int32),
             completed_return=acc["completed_return"] + jnp.where(finished, episode_return, 0.0),
             episode_return=jnp.where(finished, 0.0, episode_return),
+            success=acc["success"] | ((live & (nxt.info["success"] > 0)) if "success" in nxt.info else False),
+            final_distance=jnp.where(live, _distance(nxt.info, batch), acc["final_distance"]),
         )
         # Members that are done keep their last state (stepping a fallen robot on can only produce garbage),
         # except restarting ones, which go back to their first state.
@@ -117,4 +122,9 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
     _, _, buf, acc, _ = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), states, buf, acc, k_loop))
     acc.pop("episode_return")
     return Trajectory(**buf, **acc)
+
+
+def _distance(info: dict, batch: int) -> jax.Array:
+    """The task's distance to its goal (goal-reaching tasks report it in ``info``), NaN for tasks without one."""
+    return jnp.asarray(info["distance"], jnp.float32) if "distance" in info else jnp.full((batch,), jnp.nan)
 

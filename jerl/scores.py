@@ -6,7 +6,8 @@ it (or, for mazes, the final value) and divides by the largest value any algorit
 
 Which policy's return is "the score": ``champion`` (the population's best, tested each generation), ``rl`` (the RL
 actor, greedy) or ``best`` (the better of the two, the default: what an ERL method can deploy). Runs without a
-population have only ``rl``. Pure NumPy: no JAX, so analysis never competes with a run for the accelerator.
+population have only ``rl``. What is scored: the test ``return`` (default) or, on goal-reaching tasks (mazes,
+Meta-World, whose metrics have ``*_test_success``), the ``success`` rate of the test episodes. Pure NumPy: no JAX, so analysis never competes with a run for the accelerator.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from typing import Iterable
 import numpy as np
 
 METRICS = ("best", "champion", "rl")
+QUANTITIES = ("return", "success")
 
 
 def read_metrics(path: str) -> dict[int, dict[str, np.ndarray]]:
@@ -42,14 +44,17 @@ def _number(v: str):
         return np.nan
 
 
-def score_column(cols: dict[str, np.ndarray], metric: str = "best") -> np.ndarray:
+def score_column(cols: dict[str, np.ndarray], metric: str = "best", quantity: str = "return") -> np.ndarray:
     if metric not in METRICS:
         raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
-    rl = cols.get("rl_test_return")
-    champ = cols.get("champion_test_return")
+    if quantity not in QUANTITIES:
+        raise ValueError(f"quantity must be one of {QUANTITIES}, got {quantity!r}")
+    rl = cols.get(f"rl_test_{quantity}")
+    champ = cols.get(f"champion_test_{quantity}")
     if metric == "rl" or champ is None or np.all(np.isnan(champ)):
         if rl is None:
-            raise ValueError("metrics have no rl_test_return column")
+            raise ValueError(f"metrics have no rl_test_{quantity} column"
+                             + (" (success is logged on goal-reaching tasks only)" if quantity == "success" else ""))
         return rl
     if metric == "champion":
         return champ
@@ -69,9 +74,10 @@ def on_grid(frames: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndar
     return np.where(np.asarray(grid) > end, np.nan, out).astype(float)
 
 
-def curves(runs: dict[int, dict[str, np.ndarray]], grid: np.ndarray, metric: str = "best") -> np.ndarray:
+def curves(runs: dict[int, dict[str, np.ndarray]], grid: np.ndarray, metric: str = "best",
+           quantity: str = "return") -> np.ndarray:
     """[seeds, len(grid)] score curves of every seed of one run folder."""
-    return np.stack([on_grid(c["frames"], score_column(c, metric), grid) for _, c in sorted(runs.items())])
+    return np.stack([on_grid(c["frames"], score_column(c, metric, quantity), grid) for _, c in sorted(runs.items())])
 
 
 def final_and_auc(curve: np.ndarray, grid: np.ndarray) -> tuple[float, float]:
@@ -117,14 +123,14 @@ def frame_grid(max_frames: float, points: int = 101) -> np.ndarray:
 
 
 def summarise(run_dirs: dict[str, str], frames: float, metric: str = "best", use_auc: bool = True,
-              points: int = 101) -> dict:
+              points: int = 101, quantity: str = "return") -> dict:
     """Per algorithm (``{name: run folder}``, one task): final and AUC of the seed-mean curve, both raw and
     normalised by the best algorithm, plus the per-seed finals. ``use_auc`` False ranks by the final value
     (the paper does so on mazes), which then fills ``score``."""
     grid = frame_grid(frames, points)
     out, finals, aucs = {}, {}, {}
     for name, d in run_dirs.items():
-        c = curves(read_metrics(d), grid, metric)
+        c = curves(read_metrics(d), grid, metric, quantity)
         mean, lo, hi = confidence_band(c)
         final, auc = final_and_auc(mean, grid)
         finals[name], aucs[name] = final, auc
@@ -140,11 +146,11 @@ def summarise(run_dirs: dict[str, str], frames: float, metric: str = "best", use
     return out
 
 
-def format_table(rows: Iterable[tuple[str, str, dict]]) -> str:
-    """Markdown table of (task, algorithm, summary entry) rows."""
+def format_table(rows: Iterable[tuple[str, str, dict]], digits: int = 1) -> str:
+    """Markdown table of (task, algorithm, summary entry) rows; ``digits`` after the point for final and AUC."""
     lines = ["| task | algorithm | seeds | final | AUC (mean height) | final / best | AUC / best |",
              "|---|---|---|---|---|---|---|"]
     for task, algo, s in rows:
-        lines.append(f"| {task} | {algo} | {s['seeds']} | {s['final']:.1f} | {s['auc']:.1f} | "
+        lines.append(f"| {task} | {algo} | {s['seeds']} | {s['final']:.{digits}f} | {s['auc']:.{digits}f} | "
                      f"{s['final_normalised']:.2f} | {s['auc_normalised']:.2f} |")
     return "\n".join(lines)

@@ -20,6 +20,7 @@ from jerl import train as jtrain
 from jerl.algorithm import ERL
 from jerl.mechanisms.injection import place_rl
 from jerl.replay import replay_sample
+from jerl.rollout import rollout
 
 # ---- a deterministic test-only task ------------------------------------------------------------------------------
 COUNTER = "jerl-test-counter"
@@ -783,3 +784,50 @@ def test_supe_rl_preset_runs_vmapped():
     config, hp = presets.make("supe-rl", "point", pop_size=4, num_test_episodes=2, frames=1_500)
     _, summary = jtrain.train(config, hp, [0, 1], out_dir=None, progress=None)
     assert np.all(np.isfinite(summary["rl_return"])) and np.all(np.isfinite(summary["champion_return"]))
+
+
+def test_test_returns_are_read_from_the_test_slots_when_surrogate_checks_follow_them(counter_registered):
+    # With surrogate_check_every the batch ends with N check episodes; in generations that check nothing they play
+    # no step (return 0). The RL actor's and the champion's test returns must still be their own: exactly the
+    # counter's return.
+    config, hp = presets.make("evorainbow", COUNTER, pop_size=3, hidden=(8, 8), critic_hidden=(8, 8), horizon=5,
+                              warmup_frames=COUNTER_T, learning_starts=10_000, num_test_episodes=2,
+                              buffer_size=2_000, batch_size=16, surrogate_check_every=1000)
+    compiled = Compiled(config, hp.replace(theta=jnp.float32(1.0)))       # never the surrogate: never a check
+    assert compiled.algo.batch_size == 3 + 1 + 2 + 2 + 3
+    _, metrics = compiled.run(0, 4)
+    for m in metrics:
+        np.testing.assert_allclose(m["rl_test_return"], COUNTER_RETURN, rtol=1e-6)
+    np.testing.assert_allclose(metrics[-1]["champion_test_return"], COUNTER_RETURN, rtol=1e-6)
+    assert "rl_test_success" not in metrics[0]           # the counter reports no goal
+
+
+class GoalLine(Env):
+    """A 1-D walk toward a goal: x_t = t whatever the action, goal at 3 (success while x == 3 only),
+    distance |3 - x|; never terminates, T = 6."""
+
+    def __init__(self):
+        self.spec = EnvSpec("goal-line", (1,), 1, 6)
+
+    def _info(self, x):
+        return {"success": (x == 3).astype(jnp.float32), "distance": jnp.abs(3.0 - x.astype(jnp.float32))}
+
+    def _reset(self, key):
+        x = jnp.zeros((), jnp.int32)
+        return x, x[None].astype(jnp.float32), self._info(x)
+
+    def _step(self, x, action):
+        x = x + 1
+        return x, x[None].astype(jnp.float32), 0.0, False, self._info(x)
+
+
+def test_rollout_success_is_any_step_at_the_goal_and_distance_is_after_the_last_step():
+    limits = jnp.array([2, 3, 5, 6, 0])
+    traj = rollout(GoalLine(), lambda obs, key: jnp.zeros((obs.shape[0], 1)), jax.random.PRNGKey(0), limits, 6)
+    # member k plays limits[k] steps and ends at x = limits[k]; it succeeded iff it passed x = 3
+    np.testing.assert_array_equal(traj.success, [False, True, True, True, False])
+    np.testing.assert_allclose(traj.final_distance, [1.0, 0.0, 2.0, 3.0, 3.0])
+    # a task without them: never a success, distance NaN
+    plain = rollout(CounterTask(), lambda obs, key: jnp.zeros((obs.shape[0], 2)), jax.random.PRNGKey(0),
+                    jnp.array([3, 20]), 20)
+    assert not np.asarray(plain.success).any() and np.isnan(np.asarray(plain.final_distance)).all()

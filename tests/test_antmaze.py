@@ -83,6 +83,7 @@ def test_walls_stop_the_torso_the_goal_ends_the_episode_and_reward_is_minus_dist
     out = jax.jit(jax.vmap(maze.step))(at_goal, jnp.zeros((2, 8)))
     assert np.asarray(out.terminated).all() and not np.asarray(out.truncated).any()
     assert (np.asarray(out.info["reached"]) == 1.0).all()
+    np.testing.assert_array_equal(out.info["success"], out.info["reached"])
 
 
 def test_without_the_wall_the_same_throw_goes_through():

@@ -142,11 +142,13 @@ def test_reset_step_jit_vmap(tasks, name):
     s0, (obs, rew, term, trunc, info) = program(keys, acts)
     assert s0.obs.shape == (8, 4) and s0.obs.dtype == jnp.float32
     assert obs.shape == (8, 5, 4) and rew.shape == (8, 5) and rew.dtype == jnp.float32
-    assert set(info) == set(s0.info) == {"x", "y", "success"}
+    assert set(info) == set(s0.info) == {"x", "y", "distance", "success"}
     for k in info:
         assert info[k].shape == (8, 5) and info[k].dtype == jnp.float32
     np.testing.assert_array_equal(info["x"], obs[..., 0])
     np.testing.assert_array_equal(info["y"], obs[..., 1])
+    np.testing.assert_allclose(info["distance"], np.linalg.norm(np.asarray(obs[..., :2]) - np.asarray(env.goal),
+                                                                axis=-1), rtol=1e-6)
     # Reset: the start plus U(-0.1, 0.1) per axis, velocity 0.1 * N(0, 1); keys matter.
     off = np.asarray(s0.obs[:, :2]) - np.asarray(env.start)
     assert np.abs(off).max() <= 0.1 and np.abs(off).max() > 0.02

@@ -76,3 +76,14 @@ def test_summarise_two_algorithms_from_metrics_files(tmp_path):
     assert out["b"]["auc_normalised"] == pytest.approx(0.5) and out["a"]["final_normalised"] == 1.0
     assert out["a"]["seeds"] == 2
     assert "| a |" in scores.format_table([("t", k, v) for k, v in out.items()])
+
+
+def test_score_column_can_score_success_rates_and_says_where_they_are_missing():
+    cols = {"rl_test_return": np.array([1.0, 2.0]), "rl_test_success": np.array([0.0, 0.5]),
+            "champion_test_success": np.array([np.nan, 0.9])}
+    np.testing.assert_allclose(scores.score_column(cols, "best", "success"), [0.0, 0.9])
+    np.testing.assert_allclose(scores.score_column(cols, "rl", "success"), [0.0, 0.5])
+    with pytest.raises(ValueError, match="rl_test_success.*goal-reaching"):
+        scores.score_column({"rl_test_return": np.array([1.0])}, "best", "success")
+    with pytest.raises(ValueError, match="quantity"):
+        scores.score_column(cols, "best", "distance")
