@@ -63,7 +63,8 @@ def scan_loop(env_name, algo, seeds, frames, config_overrides, max_wall_s=None):
             "complete": done >= frames, "frames_per_seed_done": done,
             "wall_s_for_frames_est": wall * frames / done if done else float("nan"),
             "episode_length": erl.env.spec.episode_length, "env_batch": erl.batch_size,
-            "untrained_frames": max(config.warmup_frames, config.learning_starts), "compile_s": compile_s, "chunks": chunks, "generations": np.asarray(states.generation).tolist(),
+            "untrained_frames": max(config.warmup_frames, config.learning_starts),
+            "compile_s": compile_s, "chunks": chunks, "generations": np.asarray(states.generation).tolist(),
             "s_per_generation": wall / (chunks * config.gens_per_chunk),
             "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall,
             "rl_test_return_mean": float(np.mean(rl)) if rl else float("nan")}

@@ -298,8 +298,8 @@ class ERL:
             rl_tests = slice(N + E + (n_test if N else 0), N + E + (2 * n_test if N else n_test))
             tests = self._test_metrics(traj, rl_tests, "rl_test")
             if N:
-                champion = self._test_metrics(traj, slice(N + E, N + E + n_test), "champion_test")
-                tests.update({k: jnp.where(s.has_champion, v, nan) for k, v in champion.items()})
+                tests.update(self._test_metrics(traj, slice(N + E, N + E + n_test), "champion_test",
+                                                valid=s.has_champion))
         metrics = {
             "generation": s.generation, "frames": s.frames + new_frames, "rl_frames": rl_frames,
             "fitness": fitness, "used_surrogate": use_surrogate, "elite": elite, "rl_is_elite": rl_is_elite,
@@ -418,16 +418,16 @@ class ERL:
                        jnp.full((flat.shape[0],), T, jnp.int32), T)
         out = self._test_metrics(traj, slice(0, episodes), "rl")
         if self.n_pop:
-            champion = self._test_metrics(traj, slice(episodes, 2 * episodes), "champion")
-            out.update({k: jnp.where(s.has_champion, v, jnp.nan) for k, v in champion.items()})
+            out.update(self._test_metrics(traj, slice(episodes, 2 * episodes), "champion", valid=s.has_champion))
         return out
 
-    def _test_metrics(self, traj, members: slice, prefix: str) -> dict:
+    def _test_metrics(self, traj, members: slice, prefix: str, valid=True) -> dict:
         """Mean return of the test episodes in ``members`` and, on goal-reaching tasks (their ``info`` has
-        ``success`` / ``distance``), the fraction that reached the goal at some step and the mean final distance."""
+        ``success`` / ``distance``), the fraction that reached the goal at some step and the mean final distance.
+        All NaN where ``valid`` is false (the champion before any generation has found one)."""
         out = {f"{prefix}_return": traj.returns[members].mean()}
         if "success" in self.goal_info:
             out[f"{prefix}_success"] = traj.success[members].mean(dtype=jnp.float32)
         if "distance" in self.goal_info:
             out[f"{prefix}_distance"] = traj.final_distance[members].mean()
-        return out
+        return {k: jnp.where(valid, v, jnp.nan) for k, v in out.items()}
