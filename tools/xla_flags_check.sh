@@ -3,6 +3,8 @@
 # GPU? Every jerl program there is launch-bound (a batched MJX Ant step costs about 1.4 ms at any batch; a learner
 # update is hundreds of small kernels), so it might. Runs the harness's env-step and learner rows once per flag set
 # and prints them side by side; the JSON (with XLA_FLAGS recorded) goes to $OUT (or /tmp).
+# The flag set to use (the command buffers where they make the env step at least 10% faster and no learner row 10%
+# slower, else the default) is written to $OUT/xla-flags-best.txt, so one command can measure and then go on:
 #   tools/xla_flags_check.sh [SECONDS_PER_SET] [ALGOS...]
 set -u
 per=${1:-140}; shift || true
@@ -29,4 +31,11 @@ for i in range(n):
 print("| XLA_FLAGS | device | ms per Ant step (batch 26) | updates/s per seed (3 seeds) |\n|---|---|---|---|")
 for flags, env, upd, dev in rows:
     print(f"| {flags} | {dev} | {env:.3f} | " + ", ".join(f"{k} {v:,.0f}" for k, v in upd.items()) + " |")
+best = ""
+if len(rows) == 2:
+    (_, env0, upd0, _), (flags1, env1, upd1, _) = rows
+    if env1 <= 0.9 * env0 and all(upd1.get(k, 0) >= 0.9 * v for k, v in upd0.items()):
+        best = flags1
+open(os.path.join(out, "xla-flags-best.txt"), "w").write(best)
+print(f"best XLA_FLAGS: '{best}'")
 PY
