@@ -97,3 +97,9 @@ def test_queue_plan_counts_generations_steps_and_updates_by_hand():
     # No H-step surrogate: every generation is real, whatever theta says.
     r = plan(types.SimpleNamespace(**{**vars(c), "surrogate": "none"}), theta=0.2, episode_length=1000)
     assert r["generations"] == 167
+
+
+def test_queue_plan_rates_by_name_with_a_bare_number_as_the_default():
+    from tools.queue_plan import _by_name
+    assert _by_name(["0.1", "ant=1.4"]) == {"default": 0.1, "ant": 1.4}
+    assert _by_name(["td3=5300", "default=4000"]) == {"td3": 5300.0, "default": 4000.0}

@@ -55,17 +55,25 @@ def _flag(flags, name, default=None, many=False):
     return out
 
 
+def _by_name(items) -> dict:
+    """'name=value' items (a bare value is 'default=value') as a dict of floats."""
+    return {k: float(v) for k, v in (item.split("=", 1) if "=" in item else ("default", item) for item in items)}
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("queue")
-    p.add_argument("--ms-per-step", type=float, required=True, help="batched env step latency on the card")
+    p.add_argument("--ms-per-step", nargs="+", required=True, metavar="[ENV=]MS",
+                   help="batched env step latency on the card, per env ('ant=1.4 trap-maze=0.1'); a bare number "
+                        "or 'default=MS' for the rest (a point-mass maze steps far faster than MJX's Ant)")
     p.add_argument("--updates-per-s", nargs="+", default=[], metavar="ALGO=RATE",
                    help="per-seed learner rates; 'default=RATE' for the rest")
     a = p.parse_args()
     from jerl import presets
     from jerl.algorithm import ERL
     from jerl.cli import _parse_config
-    rates = {k: float(v) for k, v in (item.split("=", 1) for item in a.updates_per_s)}
+    rates = _by_name(a.updates_per_s)
+    step_ms = _by_name(a.ms_per_step)
     total = 0.0
     print("| run | generations | sequential steps | updates | env s | learner s | total s |\n|---|---|---|---|---|---|---|")
     for name, flags in _queue_runs(a.queue):
@@ -78,7 +86,10 @@ def main():
         T = ERL(config).env.spec.episode_length
         r = plan(config, float(getattr(hp, "theta", 1.0)), T)
         rate = rates.get(algo, rates.get("default"))
-        env_s = r["sequential_steps"] * a.ms_per_step / 1e3
+        ms = step_ms.get(env, step_ms.get("default"))
+        if ms is None:
+            p.error(f"--ms-per-step has no value for env {env!r} (give '{env}=MS' or 'default=MS')")
+        env_s = r["sequential_steps"] * ms / 1e3
         learn_s = r["updates"] / rate if rate else float("nan")
         total += env_s + learn_s
         print(f"| {name} | {r['generations']:,} | {r['sequential_steps']:,} | {r['updates']:,} | {env_s:,.0f} | "
