@@ -8,13 +8,22 @@
 # with a checkpoint instead of being killed. JOBS > 1 runs that many unfinished runs at once, as processes sharing
 # the GPU (each gets 0.9 / JOBS of its memory): small latency-bound programs leave the card mostly idle, so two
 # at once finish sooner than one after the other. JAX's compilation cache lives in runs/ too, so the next slice starts
-# without compiling. At the end every run folder (without checkpoints) is packed into $OUT/runs.tgz.
+# without compiling. Every run folder (without checkpoints) is packed into $OUT/runs.tgz every minute and at the
+# end, so a command cut short (the device time ran out under it) still brings back the metrics written so far.
 set -u
 budget=$1; queue=$2; jobs=${3:-1}
 start=$(date +%s); margin=25
 export JAX_COMPILATION_CACHE_DIR=$PWD/runs/jax-cache PYTHONUNBUFFERED=1
 [ "$jobs" -gt 1 ] && export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $jobs, 3))")
 mkdir -p runs
+pack() {  # a complete archive or none: written aside, then renamed; one packer at a time
+  [ -n "${OUT:-}" ] || return 0
+  flock /tmp/device_slice.pack.lock sh -c "tar -czf $OUT/.runs.tgz.part --exclude=checkpoints --exclude=jax-cache runs \
+    && mv $OUT/.runs.tgz.part $OUT/runs.tgz"
+}
+( while sleep 60; do pack; done ) >/dev/null 2>&1 &   # its own output: a pipe after this script ends with it
+packer=$!
+running() { jobs -rp | grep -vx "$packer" | wc -l; }   # runs in flight (the packer aside)
 one() {  # NAME FLAGS...: start, resume or skip one run
   local name=$1; shift
   [ -f runs/$name/final.json ] && { echo "== $name: done"; return; }
@@ -31,9 +40,8 @@ while read -r name flags; do
   [ -z "$name" ] && continue
   [ -f runs/$name/final.json ] && { echo "== $name: done"; continue; }
   one $name $flags < /dev/null &
-  while [ "$(jobs -rp | wc -l)" -ge "$jobs" ]; do sleep 2; done
+  while [ "$(running)" -ge "$jobs" ]; do sleep 2; done
 done < "$queue"
-wait
-if [ -n "${OUT:-}" ]; then
-  tar -czf $OUT/runs.tgz --exclude=checkpoints --exclude=jax-cache runs && echo "packed $(du -h $OUT/runs.tgz | cut -f1)"
-fi
+while [ "$(running)" -gt 0 ]; do sleep 2; done
+pkill -P $packer 2>/dev/null; kill $packer 2>/dev/null
+pack && [ -n "${OUT:-}" ] && echo "packed $(du -h $OUT/runs.tgz | cut -f1)"
