@@ -9,7 +9,8 @@ genetic soft update).
 Batch layout of the one rollout per generation, B = N + E + 2 * n_test (+ N) (without population: E + n_test):
     [ population (N) | RL explorers (E) | last generation's champion (n_test) | RL actor, greedy (n_test)
       | population again, full episodes (N, only with ``surrogate_check_every``) ]
-Population and explorer transitions are stored and counted; test and check episodes are neither.
+Population and explorer transitions are stored and counted; test and check episodes are neither. The RL actor's
+test is skipped (limit 0, metrics NaN) in warm-up generations after the first, the champion's until there is one.
 """
 from __future__ import annotations
 
@@ -208,7 +209,11 @@ class ERL:
         groups = [(samples, pop_limit), (jnp.tile(rl_flat, (E, 1)), T)]
         if N:
             groups.append((jnp.tile(s.champion, (n_test, 1)), jnp.where(s.has_champion, T, 0)))
-        groups.append((jnp.tile(output, (n_test, 1)), T))
+        # While the RL warm-up lasts the actor is not trained, so its test is played in the first generation only:
+        # on a task whose random explorer falls early (Ant) each test would cost a whole episode of sequential
+        # steps for a few dozen frames of progress. Tests are never counted or stored, so nothing else changes.
+        tested = jnp.logical_not(warm) | (s.generation == 0)
+        groups.append((jnp.tile(output, (n_test, 1)), jnp.where(tested, T, 0)))
         if N and cfg.surrogate_check_every:
             groups.append((samples, jnp.where(check, T, 0)))
         flat_genomes = jnp.concatenate([g for g, _ in groups])
@@ -296,7 +301,7 @@ class ERL:
         tests = {}
         if n_test:
             rl_tests = slice(N + E + (n_test if N else 0), N + E + (2 * n_test if N else n_test))
-            tests = self._test_metrics(traj, rl_tests, "rl_test")
+            tests = self._test_metrics(traj, rl_tests, "rl_test", valid=tested)
             if N:
                 tests.update(self._test_metrics(traj, slice(N + E, N + E + n_test), "champion_test",
                                                 valid=s.has_champion))

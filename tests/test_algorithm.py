@@ -315,8 +315,12 @@ def test_counter_exact_frames_fitness_and_tests(counter, counter_run):
         assert int(s1.rl_frames) - int(s.rl_frames) == E * T
         can_train = int(s1.buffer.size) >= cfg.learning_starts
         assert int(m["n_updates"]) == (frames if can_train else 0)
-        # the RL actor's greedy test episodes are never stored, nor counted; their return is known exactly
-        np.testing.assert_allclose(m["rl_test_return"], COUNTER_RETURN, rtol=1e-6)
+        # the RL actor's greedy test episodes are never stored, nor counted; their return is known exactly. During
+        # the warm-up (untrained actor) they are played in the first generation only.
+        if g > 0 and int(s.rl_frames) < cfg.warmup_frames:
+            assert np.isnan(m["rl_test_return"])
+        else:
+            np.testing.assert_allclose(m["rl_test_return"], COUNTER_RETURN, rtol=1e-6)
         if not bool(s.has_champion):
             assert np.isnan(m["champion_test_return"])
         else:
