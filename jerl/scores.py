@@ -7,7 +7,8 @@ it (or, for mazes, the final value) and divides by the largest value any algorit
 Which policy's return is "the score": ``champion`` (the population's best, tested each generation), ``rl`` (the RL
 actor, greedy) or ``best`` (the better of the two, the default: what an ERL method can deploy). Runs without a
 population have only ``rl``. What is scored: the test ``return`` (default) or, on goal-reaching tasks (mazes,
-Meta-World, whose metrics have ``*_test_success``), the ``success`` rate of the test episodes. Pure NumPy: no JAX, so analysis never competes with a run for the accelerator.
+Meta-World, whose metrics have ``*_test_success``), the ``success`` rate of the test episodes. Pure NumPy: no JAX,
+so analysis never competes with a run for the accelerator.
 """
 from __future__ import annotations
 
