@@ -105,7 +105,9 @@ class MinAtar(Env):
         self.gx_params = params
         n_actions = FULL_ACTIONS if action_set == "full" else n_minimal
         assert self.gx_env.num_actions == n_actions, (game, action_set, self.gx_env.num_actions)
-        self.spec = EnvSpec(game, (10, 10, channels), n_actions, episode_length, discrete=True)
+        # gymnax gives the 0/1 planes as float32; stored as uint8 they take a quarter of the replay memory
+        self.spec = EnvSpec(game, (10, 10, channels), n_actions, episode_length, discrete=True,
+                            observation_storage="uint8")
 
     def _reset(self, key):
         k_game, k_carry = jax.random.split(key)

@@ -141,7 +141,9 @@ class ERL:
                   else jnp.zeros((self.env.spec.action_size,)))
         example = {"obs": obs, "action": action, "reward": jnp.zeros(()),
                    "next_obs": obs, "terminated": jnp.zeros((), bool)}
-        buffer = replay_init(example, self.config.buffer_size)
+        narrow = self.env.spec.observation_storage
+        buffer = replay_init(example, self.config.buffer_size,
+                             store_as={"obs": narrow, "next_obs": narrow} if narrow else None)
         if self.cem is not None:
             mean, _ = population.flatten(self.arch.init_genome(k_mean))   # a randomly initialised genome
             ea = self.cem.init(mean, hp.cem)

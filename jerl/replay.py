@@ -19,19 +19,34 @@ class ReplayState:
     data: Any  # pytree of arrays, each [capacity, ...]
     position: jax.Array  # int32: next row to write
     size: jax.Array  # int32: rows filled, <= capacity
+    # (key, dtype name) of the fields stored narrower than they are sampled (static: part of the tree's shape)
+    widen: tuple = struct.field(pytree_node=False, default=())
 
 
 def _capacity(state: ReplayState) -> int:
     return jax.tree.leaves(state.data)[0].shape[0]
 
 
-def replay_init(example: Any, capacity: int) -> ReplayState:
+def replay_init(example: Any, capacity: int, store_as: dict | None = None) -> ReplayState:
+    """An empty buffer of ``capacity`` rows shaped like ``example``.
+
+    ``store_as`` ({key: dtype}, ``example`` a dict) keeps those fields in a narrower dtype and gives them back
+    in the example's on sampling: for values the narrow type holds exactly (MinAtar's 0/1 observation planes as
+    uint8 take a quarter of the memory; a 1M-row buffer of them is 0.8 GB instead of 3.2 GB per seed).
+    """
     if capacity < 1:
         raise ValueError(f"capacity must be >= 1, got {capacity}")
-    data = jax.tree.map(
-        lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.asarray(x).dtype), example)
+    store_as = dict(store_as or {})
+    if store_as and not (isinstance(example, dict) and set(store_as) <= set(example)):
+        raise ValueError(f"store_as keys {sorted(store_as)} must be keys of the example dict")
+    data = jax.tree.map(lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.asarray(x).dtype), example)
+    widen = []
+    for k, dtype in sorted(store_as.items()):
+        if jnp.dtype(dtype) != data[k].dtype:
+            widen.append((k, data[k].dtype.name))
+            data[k] = jnp.zeros(data[k].shape, dtype)
     return ReplayState(data=data, position=jnp.zeros((), jnp.int32),
-                       size=jnp.zeros((), jnp.int32))
+                       size=jnp.zeros((), jnp.int32), widen=tuple(widen))
 
 
 def replay_add(state: ReplayState, rows: Any, mask: jax.Array) -> ReplayState:
@@ -54,8 +69,8 @@ def replay_add(state: ReplayState, rows: Any, mask: jax.Array) -> ReplayState:
     data = jax.tree.map(lambda d, r: d.at[idx].set(r.astype(d.dtype), mode="drop"),
                         state.data, rows)
     count = jnp.sum(mask, dtype=jnp.int32)
-    return ReplayState(data=data, position=(state.position + count) % capacity,
-                       size=jnp.minimum(state.size + count, capacity))
+    return state.replace(data=data, position=(state.position + count) % capacity,
+                         size=jnp.minimum(state.size + count, capacity))
 
 
 def replay_sample(state: ReplayState, key: jax.Array, batch_size: int) -> Any:
@@ -71,4 +86,7 @@ def replay_sample(state: ReplayState, key: jax.Array, batch_size: int) -> Any:
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
-    return jax.tree.map(lambda d: d[idx], state.data)
+    batch = jax.tree.map(lambda d: d[idx], state.data)
+    if state.widen:
+        batch = {**batch, **{k: batch[k].astype(dtype) for k, dtype in state.widen}}
+    return batch

@@ -544,6 +544,9 @@ def test_discrete_evorainbow_on_minatar_runs_vmapped_with_integer_actions():
     m = jax.device_get(m)
     actions = np.asarray(s.buffer.data["action"])
     assert actions.dtype == np.int32 and actions.shape == (2, 2_000)
+    # the 0/1 frames are stored as uint8 (a quarter of the memory), exactly: every stored one is a real frame
+    frames = np.asarray(s.buffer.data["obs"][:, : int(np.min(s.buffer.size))])
+    assert frames.dtype == np.uint8 and frames.max() == 1 and (frames[..., 0].sum(axis=(2, 3)) == 1).all()
     filled = actions[:, : int(np.min(s.buffer.size))]
     assert filled.min() >= 0 and filled.max() < 6 and len(np.unique(filled)) > 1
     assert m["used_surrogate"].any() and np.isfinite(m["fitness"]).all()     # once a seed's warm-up is over

@@ -60,6 +60,7 @@ def test_specs_and_action_sets(name):
     assert spec.observation_shape == (10, 10, channels)
     assert spec.action_size == 6 and spec.discrete and spec.episode_length == length
     assert make(name, action_set="minimal").spec.action_size == n_minimal
+    assert spec.observation_storage == "uint8"      # lossless: every frame is 0/1 (checked below under play)
     assert name in envs.names()
 
 

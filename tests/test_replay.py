@@ -116,3 +116,31 @@ def test_jit_vmap_batch_of_buffers():
     for i in range(b):
         filled = {r["reward"].item() for r in refs[i].rows if r is not None}
         assert set(np.asarray(batch["reward"][i]).tolist()) <= filled
+
+
+def test_store_as_keeps_fields_narrow_and_samples_them_back_exactly():
+    example = dict(obs=jnp.zeros((2, 3)), reward=jnp.zeros(()))
+    plain = replay_init(example, 64)
+    narrow = replay_init(example, 64, store_as={"obs": jnp.uint8})
+    assert narrow.data["obs"].dtype == jnp.uint8 and narrow.data["reward"].dtype == jnp.float32
+    assert narrow.data["obs"].nbytes * 4 == plain.data["obs"].nbytes
+    rng = np.random.default_rng(0)
+    rows = dict(obs=(rng.random((40, 2, 3)) < 0.5).astype(np.float32), reward=rng.normal(size=40).astype(np.float32))
+    mask = rng.random(40) < 0.7
+
+    @jax.jit
+    def add_and_sample(state, key):
+        state = replay_add(state, rows, mask)
+        return state, replay_sample(state, key, 32)
+
+    key = jax.random.PRNGKey(3)
+    (s_plain, b_plain), (s_narrow, b_narrow) = add_and_sample(plain, key), add_and_sample(narrow, key)
+    assert b_narrow["obs"].dtype == jnp.float32          # handed back in the example's dtype
+    for k in rows:
+        np.testing.assert_array_equal(b_narrow[k], b_plain[k])
+    np.testing.assert_array_equal(s_narrow.data["obs"][: int(s_narrow.size)], rows["obs"][mask])
+    # the narrow buffer vmaps like any other (its dtypes are static)
+    stacked = jax.vmap(lambda k: replay_init(example, 8, store_as={"obs": "uint8"}))(jax.random.split(key, 2))
+    assert stacked.data["obs"].shape == (2, 8, 2, 3) and stacked.widen == (("obs", "float32"),)
+    with pytest.raises(ValueError, match="store_as keys"):
+        replay_init(example, 8, store_as={"next_obs": jnp.uint8})
