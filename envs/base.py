@@ -44,7 +44,7 @@ class EnvSpec:
     action_low: float = -1.0      # continuous actions are boxes [low, high] in every dimension
     action_high: float = 1.0
     # A narrower dtype that holds every observation exactly (MinAtar's 0/1 planes: "uint8"), which a replay
-    # buffer may store them in; None: store them as they come.
+    # buffer (and the rollout's per-step rows) may store them in; None: store them as they come.
     observation_storage: str | None = None
 
     @property

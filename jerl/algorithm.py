@@ -222,8 +222,9 @@ class ERL:
         limits = jnp.concatenate([jnp.full((g.shape[0],), lim, jnp.int32) for g, lim in groups])
         limits = jnp.where(active, limits, 0)
         is_explorer = (jnp.arange(self.batch_size) >= N) & (jnp.arange(self.batch_size) < N + E)
+        # Only the population's and explorers' steps are stored; the test and check episodes keep just their sums.
         traj = rollout(self.env, self._policy(s, flat_genomes, warm), k_roll, limits, T, rl_hp.gamma,
-                       restart=is_explorer & cfg.restart_explorers)
+                       restart=is_explorer & cfg.restart_explorers, record=N + E)
 
         # A learner portfolio (CERL) learns from its explorers' returns which learner should explore next.
         if hasattr(self.learner, "observe"):
@@ -251,7 +252,7 @@ class ERL:
         rows, stored = traj.transitions(N + E, keep)
         buffer = replay_add(s.buffer, rows, stored)
         new_frames = traj.valid[:, :N + E].sum().astype(jnp.int32)
-        rl_frames = s.rl_frames + (traj.valid & is_explorer[None, :]).sum().astype(jnp.int32)
+        rl_frames = s.rl_frames + traj.valid[:, N:N + E].sum().astype(jnp.int32)
 
         visits = self._count_visits(s.visits, traj) if self.visit_grid else s.visits
 
@@ -356,7 +357,8 @@ class ERL:
         N = self.n_pop
         return PDContext(act=lambda flat, obs: self.arch.act(learner.shared, self.unravel(flat), obs),
                          q=lambda obs, a: self.learner.q_value(learner, obs, a),
-                         states=jnp.swapaxes(traj.obs[:, :N], 0, 1), valid=traj.valid[:, :N].T)
+                         states=jnp.swapaxes(traj.obs[:, :N], 0, 1).astype(jnp.float32),
+                         valid=traj.valid[:, :N].T)
 
     def _surrogate(self, s: State, pop_genomes, traj, source, form, rl_hp, key):
         """The population's surrogate fitness: ``source`` critic | pevfa, ``form`` hstep | buffer."""
@@ -422,7 +424,7 @@ class ERL:
         flat = jnp.concatenate(flats)
         T = self.env.spec.episode_length
         traj = rollout(self.env, self._policy(s, flat, jnp.bool_(False), explorers=False), key,
-                       jnp.full((flat.shape[0],), T, jnp.int32), T)
+                       jnp.full((flat.shape[0],), T, jnp.int32), T, record=0)
         out = self._test_metrics(traj, slice(0, episodes), "rl")
         if self.n_pop:
             out.update(self._test_metrics(traj, slice(episodes, 2 * episodes), "champion", valid=s.has_champion))

@@ -18,13 +18,15 @@ from envs.base import Env
 
 @struct.dataclass
 class Trajectory:
-    obs: jax.Array          # [T, B, *obs]
-    action: jax.Array       # [T, B, A]
-    reward: jax.Array       # [T, B]
-    next_obs: jax.Array     # [T, B, *obs]
-    terminated: jax.Array   # [T, B] bool
-    truncated: jax.Array    # [T, B] bool
-    valid: jax.Array        # [T, B] bool: this transition happened (and counts as a frame)
+    # per-step rows of the first R (``record``) members; obs in the env's observation_storage dtype where set
+    obs: jax.Array          # [T, R, *obs]
+    action: jax.Array       # [T, R, A]
+    reward: jax.Array       # [T, R]
+    next_obs: jax.Array     # [T, R, *obs]
+    terminated: jax.Array   # [T, R] bool
+    truncated: jax.Array    # [T, R] bool
+    valid: jax.Array        # [T, R] bool: this transition happened (and counts as a frame)
+    # per-member sums of all B members
     returns: jax.Array      # [B] undiscounted return over the valid steps
     discounted: jax.Array   # [B] sum_t gamma^t r_t over the valid steps
     length: jax.Array       # [B] int32 valid steps
@@ -56,14 +58,24 @@ Policy = Callable[[jax.Array, jax.Array], jax.Array]   # (obs [B, *obs], key) ->
 
 
 def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_steps: int,
-            gamma: jax.Array | float = 1.0, restart: jax.Array | None = None) -> Trajectory:
+            gamma: jax.Array | float = 1.0, restart: jax.Array | None = None,
+            record: int | None = None) -> Trajectory:
     """Play B members (``limits`` has shape [B]) from fresh resets for at most ``max_steps`` steps each.
+
+    Only the first ``record`` members (all by default) keep their per-step rows (``obs`` ... ``valid``, shaped
+    [max_steps, record, ...]); the rest keep only the per-member sums. Test episodes need no rows, and the rows
+    are the rollout's memory: [max_steps, B] observations, twice, zeroed every generation (MinAtar's 10,000-step
+    limit makes that 0.4 GB per test batch). Observations are kept in the env's ``observation_storage`` dtype
+    where it names one (exact by that field's contract), since they go to the replay buffer in that dtype anyway.
 
     Members flagged in ``restart`` [B] start a new episode whenever theirs ends, so they play exactly their limit
     in steps (frame-driven exploration, for learners without a population). The new episode starts from the
     member's first state of this rollout, as Brax's AutoResetWrapper does: a fresh reset per episode would cost a
     batched reset every step (under vmap a conditional one runs both branches)."""
     batch = limits.shape[0]
+    record = batch if record is None else record
+    if not 0 <= record <= batch:
+        raise ValueError(f"record must be in [0, {batch}] (the number of members), got {record}")
     restart = jnp.zeros((batch,), bool) if restart is None else jnp.asarray(restart, bool)
     k_reset, k_loop = jax.random.split(key)
     states = jax.vmap(env.reset)(jax.random.split(k_reset, batch))
@@ -72,8 +84,10 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
     a_size = env.spec.action_size
     a_shape = () if env.spec.discrete else (a_size,)
     a_dtype = jnp.int32 if env.spec.discrete else jnp.float32
-    zeros = lambda shape, dtype=jnp.float32: jnp.zeros((max_steps, batch) + shape, dtype)
-    buf = dict(obs=zeros(obs_shape), action=zeros(a_shape, a_dtype), reward=zeros(()), next_obs=zeros(obs_shape),
+    o_dtype = env.spec.observation_storage or states.obs.dtype
+    zeros = lambda shape, dtype=jnp.float32: jnp.zeros((max_steps, record) + shape, dtype)
+    buf = dict(obs=zeros(obs_shape, o_dtype), action=zeros(a_shape, a_dtype), reward=zeros(()),
+               next_obs=zeros(obs_shape, o_dtype),
                terminated=zeros((), bool), truncated=zeros((), bool), valid=zeros((), bool))
     acc = dict(returns=jnp.zeros(batch), discounted=jnp.zeros(batch), length=jnp.zeros(batch, jnp.int32),
                ended=jnp.zeros(batch, bool), final_obs=states.obs, completed=jnp.zeros(batch, jnp.int32),
@@ -96,7 +110,7 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
         nxt = jax.vmap(env.step)(states, action)
         row = dict(obs=states.obs, action=action, reward=nxt.reward, next_obs=nxt.obs,
                    terminated=nxt.terminated, truncated=nxt.truncated, valid=live)
-        buf = jax.tree.map(lambda b, r: b.at[t].set(r), buf, row)
+        buf = jax.tree.map(lambda b, r: b.at[t].set(r[:record].astype(b.dtype)), buf, row)
         r = jnp.where(live, nxt.reward, 0.0)
         rows = lambda mask: (lambda x: mask.reshape((-1,) + (1,) * (x.ndim - 1)))
         finished = live & nxt.done

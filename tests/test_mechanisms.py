@@ -127,6 +127,44 @@ def test_rollout_all_limits_zero_is_empty():
     assert not np.asarray(traj.ended).any()
 
 
+def test_rollout_records_rows_of_the_first_members_only():
+    """record=k keeps the per-step rows of members [0, k) (identical to a full recording's), and the sums of all."""
+    T, K = 8, 5
+    env = CounterEnv(T, K)
+    actions, limits = [0.75, 0.25, 0.0, 0.75], jnp.asarray([T, 3, T, 2], jnp.int32)
+    full = rollout(env, constant_policy(actions), jax.random.PRNGKey(3), limits, T, 0.9)
+    part = rollout(env, constant_policy(actions), jax.random.PRNGKey(3), limits, T, 0.9, record=2)
+    assert part.obs.shape == (T, 2, 2) and part.valid.shape == (T, 2) and part.returns.shape == (4,)
+    for name in ("obs", "action", "reward", "next_obs", "terminated", "truncated", "valid"):
+        np.testing.assert_array_equal(getattr(part, name), getattr(full, name)[:, :2], err_msg=name)
+    for name in ("returns", "discounted", "length", "ended", "completed", "final_obs"):
+        np.testing.assert_array_equal(getattr(part, name), getattr(full, name), err_msg=name)
+    none = rollout(env, constant_policy(actions), jax.random.PRNGKey(3), limits, T, record=0)
+    assert none.obs.shape == (T, 0, 2)
+    np.testing.assert_array_equal(none.returns, full.returns)
+    with pytest.raises(ValueError, match="record must be in"):
+        rollout(env, constant_policy(actions), jax.random.PRNGKey(3), limits, T, record=5)
+
+
+class BinaryObsEnv(CounterEnv):
+    """CounterEnv whose observations are 0/1 planes, declared storable as uint8."""
+
+    def __init__(self):
+        super().__init__()
+        self.spec = EnvSpec("test-binary", (2,), 1, 8, observation_storage="uint8")
+
+    def _step(self, t, action):
+        t, obs, reward, done, info = super()._step(t, action)
+        return t, (obs > 2.5).astype(jnp.float32), reward, done, info
+
+
+def test_rollout_keeps_observations_in_the_storage_dtype():
+    traj = rollout(BinaryObsEnv(), constant_policy([0.0]), jax.random.PRNGKey(0), jnp.array([8]), 8)
+    assert traj.obs.dtype == jnp.uint8 and traj.next_obs.dtype == jnp.uint8
+    np.testing.assert_array_equal(traj.next_obs[:, 0, 0], [0, 0, 1, 1, 1, 1, 1, 1])   # t + 1 > 2.5 from t = 2
+    assert traj.final_obs.dtype == jnp.float32                                       # what a critic reads
+
+
 # ---- H-step surrogate ------------------------------------------------------------------------------------------
 def test_hstep_bootstrap_numbers():
     disc = jnp.array([1.0, 2.0, 3.0])
