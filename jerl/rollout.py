@@ -65,8 +65,9 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
     Only the first ``record`` members (all by default) keep their per-step rows (``obs`` ... ``valid``, shaped
     [max_steps, record, ...]); the rest keep only the per-member sums. Test episodes need no rows, and the rows
     are the rollout's memory: [max_steps, B] observations, twice, zeroed every generation (with MinAtar's
-    10,000-step limit, 20 test episodes' float32 rows would be 0.64 GB that nothing reads). Observations are kept in the env's ``observation_storage`` dtype
-    where it names one (exact by that field's contract), since they go to the replay buffer in that dtype anyway.
+    10,000-step limit, 20 test episodes' float32 rows would be 0.64 GB that nothing reads). Observations are kept
+    in the env's ``observation_storage`` dtype where it names one (exact by that field's contract), since they go
+    to the replay buffer in that dtype anyway.
 
     Members flagged in ``restart`` [B] start a new episode whenever theirs ends, so they play exactly their limit
     in steps (frame-driven exploration, for learners without a population). The new episode starts from the
