@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # Fills the ignored .whl/ with every wheel the GPU machine lacks for jerl's CLI, experiments and the EvoRL peer
 # benchmark: the device tool's base set (../shared/device/wheels.sh: brax, mujoco, gymnax, ...) plus jerl's CLI
-# and progress-bar dependencies (tyro, tqdm and theirs) and EvoRL's (evorl-jax, omegaconf, antlr4, the last built
+# and progress-bar dependencies (tyro, tqdm and theirs), rejax's for benchmarks/peer_rl.py (rejax, distrax,
+# tensorflow-probability and theirs) and EvoRL's (evorl-jax, omegaconf, antlr4, the last built
 # here because PyPI has only its source), and the Meta-World assets into .mw/. Run once per fresh checkout; pass
 # carry [".whl", ".mw"] to the device tool.
 set -euo pipefail
 top=$(git rev-parse --show-toplevel)
 cd "$top"
-bash ../shared/device/wheels.sh tyro tqdm typeguard docstring-parser evorl-jax==0.1.1 omegaconf==2.3.1 | tail -1 \
-  > /dev/null
+bash ../shared/device/wheels.sh tyro tqdm typeguard docstring-parser evorl-jax==0.1.1 omegaconf==2.3.1 \
+  rejax==0.1.3 distrax==0.1.9 tensorflow-probability==0.25.0 dm-tree==0.1.10 decorator gast | tail -1 > /dev/null
 python3 -m pip wheel -q --no-deps antlr4-python3-runtime==4.9.3 -w .whl
 ls .whl | wc -l | xargs echo "wheels in .whl/:"
 # The Meta-World ports read metaworld's task XMLs; its 37 MB wheel does not fit the device tool's 64 MiB beside .whl,
