@@ -56,6 +56,43 @@ class State:
                             # each bin since the start (() when config.visit_bins = 0)
 
 
+@dataclasses.dataclass(frozen=True)
+class Generation:
+    """What the phases of one generation hand on to the next (a Python record, traced values inside: it never
+    leaves the step). Defaults are the values of a phase that does not apply (no population, no surrogate)."""
+    warm: Any                     # the RL warm-up is not over: the population does not play yet
+    rl_flat: Any                  # the RL actor as a flat genome, before this generation
+    learner: Any                  # the learner's state as the phases leave it
+    samples: Any = None           # [N, genome] this generation's population (the RL copy in its slot)
+    use_surrogate: Any = None     # the fitness is the surrogate's this generation
+    pop_limit: Any = 0            # steps the population plays (T, H, or 0)
+    check: Any = None             # the population also plays full episodes to check the surrogate
+    ea_state: Any = None          # the EA's state the population was asked from
+    master_losses: dict = dataclasses.field(default_factory=dict)   # EA-Master's gradient phase
+    traj: Any = None              # the rollout
+    tested: Any = None            # the RL actor's test episodes were played
+    fitness: Any = None
+    quality: dict = dataclasses.field(default_factory=dict)         # the surrogate's checked quality
+    pop_genomes: Any = None       # the population unravelled
+    buffer: Any = None
+    stored: Any = None            # which rollout rows entered the buffer
+    visits: Any = None
+    new_frames: Any = None        # frames counted this generation
+    rl_frames: Any = None         # the RL explorers' frames so far
+    ea: Any = None                # the EA's next state
+    elite: Any = None             # the elite's slot (-1 without population)
+    rl_is_elite: Any = None
+    elite_genome: Any = None
+    soft: Any = None              # the genetic soft update was applied
+    guide_on: Any = False         # the Elite Policy Guide is on
+    n_updates: Any = 0
+    losses: dict = dataclasses.field(default_factory=dict)
+    rl_slot: Any = None           # where the RL actor is injected next generation
+
+    def replace(self, **kw) -> "Generation":
+        return dataclasses.replace(self, **kw)
+
+
 def _all_finite(tree) -> jax.Array:
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
@@ -102,6 +139,8 @@ class ERL:
         # Individual Control asks twice the population from the same distribution, then keeps the best half.
         self.cem_wide = (SepCEM(self.genome_size, 2 * self.n_pop)
                          if self.cem is not None and config.surrogate_usage == "individual" else None)
+        # The surrogate as (source, form): ("critic" | "pevfa", "hstep" | "buffer"); "none" has no form.
+        self.surrogate_source, _, self.surrogate_form = config.surrogate.partition("_")
         self.visit_grid = None
         if config.visit_bins:
             if not hasattr(self.env, "position"):
@@ -163,169 +202,209 @@ class ERL:
 
     # ---- one generation ------------------------------------------------------------------------------------------
     def step(self, s: State, active=True):
-        """One generation. ``active`` False (traced) plays no step and trains no update, so a run that has reached
-        its frame budget costs almost nothing while the others in its batch go on (the run loop discards the
-        result: see ``jerl.train.make_train``)."""
-        cfg, hp = self.config, s.hp
-        rl_hp = self.rl_hparams(hp)
-        N, E, n_test = self.n_pop, self.n_explore, self.n_test
-        T = self.env.spec.episode_length
+        """One generation, in the paper's order: ask -> play (the one batched rollout) -> fitness -> store ->
+        evolve -> influence (genetic soft update) -> learn -> inject. ``active`` False (traced) plays no step and
+        trains no update, so a run that has reached its frame budget costs almost nothing while the others in its
+        batch go on (the run loop discards the result: see ``jerl.train.make_train``)."""
         key, k_ask, k_coin, k_roll, k_train, k_states = jax.random.split(s.key, 6)
-        source, _, form = cfg.surrogate.partition("_")      # ("critic" | "pevfa", "hstep" | "buffer")
-        rl_flat, _ = population.flatten(s.learner.actor)
-        warm = s.rl_frames < cfg.warmup_frames        # population plays only once RL warm-up is over
+        g = Generation(warm=s.rl_frames < self.config.warmup_frames,   # the population plays after RL warm-up
+                       rl_flat=population.flatten(s.learner.actor)[0], learner=s.learner)
+        g = self._ask(s, g, k_ask, k_coin)
+        g = self._improve_before_play(s, g, k_train, active)
+        g = self._play(s, g, k_roll, active)
+        g = self._fitness(s, g, k_states)
+        g = self._store(s, g)
+        g = self._evolve(s, g)
+        g = self._influence(s, g)
+        g = self._learn(s, g, k_train, active)
+        g = self._inject(s, g)
+        return self._next_state(s, g, key), self._metrics(s, g)
 
-        # 1. Ask the EA (with Individual Control: twice as many, the surrogate's best half kept); the slot holding
-        #    last generation's RL injection gets the RL weights.
+    # ---- the phases: each reads the state and what the earlier phases left in ``g``, and adds its own part ------
+    def _ask(self, s: State, g: "Generation", k_ask, k_coin) -> "Generation":
+        """1. Ask the EA (with Individual Control: twice as many, the surrogate's best half kept); the slot holding
+        last generation's RL injection gets the RL weights. Decide whether this generation's fitness is the
+        surrogate's (probability 1 - theta), and so how far the population plays."""
+        cfg, hp, N, T = self.config, s.hp, self.n_pop, self.env.spec.episode_length
+        if not N:
+            return g.replace(samples=jnp.zeros((0, self.genome_size)), use_surrogate=jnp.bool_(False), pop_limit=0,
+                             check=jnp.bool_(False), ea_state=s.ea)
         ea_state = s.ea
-        if N and cfg.interaction == "rl_master":     # RL-Master (Supe-RL): the EA searches around the RL actor
-            ea_state = self.ea.recentre(s.ea, rl_flat)
-        if N:
-            if self.cem_wide is not None:
-                candidates = self.cem_wide.ask(k_ask, ea_state)
-                pre = self._surrogate(s, jax.vmap(self.unravel)(candidates), None, source, "buffer", rl_hp, k_coin)
-                samples = candidates[jnp.argsort(-pre, stable=True)[:N]]
-            else:
-                samples = self.ea.ask(k_ask, ea_state)
-            samples = place_rl(samples, rl_flat, s.rl_slot)
-            use_surrogate = (generation_control(k_coin, hp.theta)
-                             if cfg.surrogate != "none" and cfg.surrogate_usage == "generation" else jnp.bool_(False))
-            use_surrogate = jnp.logical_and(use_surrogate, jnp.logical_not(warm))
-            # H steps for an H-step surrogate; none at all for a Buffer one (it reads stored states only)
-            pop_limit = jnp.where(warm, 0, jnp.where(use_surrogate, cfg.horizon if form == "hstep" else 0, T))
-            check = use_surrogate & (s.generation % max(cfg.surrogate_check_every, 1) == 0)
+        if cfg.interaction == "rl_master":     # RL-Master (Supe-RL): the EA searches around the RL actor
+            ea_state = self.ea.recentre(s.ea, g.rl_flat)
+        if self.cem_wide is not None:
+            candidates = self.cem_wide.ask(k_ask, ea_state)
+            pre = self._surrogate(s, jax.vmap(self.unravel)(candidates), None, self.surrogate_source, "buffer",
+                                  self.rl_hparams(hp), k_coin)
+            samples = candidates[jnp.argsort(-pre, stable=True)[:N]]
         else:
-            samples = jnp.zeros((0, self.genome_size))
-            use_surrogate = jnp.bool_(False)
-            pop_limit = 0
+            samples = self.ea.ask(k_ask, ea_state)
+        samples = place_rl(samples, g.rl_flat, s.rl_slot)
+        use_surrogate = (generation_control(k_coin, hp.theta)
+                         if cfg.surrogate != "none" and cfg.surrogate_usage == "generation" else jnp.bool_(False))
+        use_surrogate = jnp.logical_and(use_surrogate, jnp.logical_not(g.warm))
+        # H steps for an H-step surrogate; none at all for a Buffer one (it reads stored states only)
+        pop_limit = jnp.where(g.warm, 0, jnp.where(use_surrogate, cfg.horizon if self.surrogate_form == "hstep"
+                                                   else 0, T))
+        check = use_surrogate & (s.generation % max(cfg.surrogate_check_every, 1) == 0)
+        return g.replace(samples=samples, use_surrogate=use_surrogate, pop_limit=pop_limit, check=check,
+                         ea_state=ea_state)
 
-        # 1b. EA-Master (CEM-RL): the first n_grad individuals take gradient steps from the shared critic before
-        #     they play (as many as the frames of the previous generation), and return to the population.
-        learner, master_losses = s.learner, {}
-        if cfg.interaction == "ea_master":
-            learner, samples, master_losses = self._improve(s, samples, k_train, active)
+    def _improve_before_play(self, s: State, g: "Generation", k_train, active) -> "Generation":
+        """1b. EA-Master (CEM-RL): the first n_grad individuals take gradient steps from the shared critic before
+        they play (as many as the frames of the previous generation), and return to the population."""
+        if self.config.interaction != "ea_master":
+            return g
+        learner, samples, losses = self._improve(s, g.samples, k_train, active)
+        return g.replace(learner=learner, samples=samples, master_losses=losses)
 
-        # 2. One batched rollout: population evaluation, RL exploration and the uncounted test episodes. The
-        #    algorithm's own policy is tested beside the champion: the RL actor, or EA-Master's CEM mean.
-        output = self._own_policy(s)
-        groups = [(samples, pop_limit), (jnp.tile(rl_flat, (E, 1)), T)]
+    def _play(self, s: State, g: "Generation", k_roll, active) -> "Generation":
+        """2. One batched rollout: population evaluation, RL exploration and the uncounted test episodes. The
+        algorithm's own policy is tested beside the champion: the RL actor, or EA-Master's CEM mean."""
+        cfg, N, E, n_test, T = self.config, self.n_pop, self.n_explore, self.n_test, self.env.spec.episode_length
+        groups = [(g.samples, g.pop_limit), (jnp.tile(g.rl_flat, (E, 1)), T)]
         if N:
             groups.append((jnp.tile(s.champion, (n_test, 1)), jnp.where(s.has_champion, T, 0)))
         # While the RL warm-up lasts the actor is not trained, so its test is played in the first generation only:
         # on a task whose random explorer falls early (Ant) each test would cost a whole episode of sequential
         # steps for a few dozen frames of progress. Tests are never counted or stored, so nothing else changes.
-        tested = jnp.logical_not(warm) | (s.generation == 0)
-        groups.append((jnp.tile(output, (n_test, 1)), jnp.where(tested, T, 0)))
+        tested = jnp.logical_not(g.warm) | (s.generation == 0)
+        groups.append((jnp.tile(self._own_policy(s), (n_test, 1)), jnp.where(tested, T, 0)))
         if N and cfg.surrogate_check_every:
-            groups.append((samples, jnp.where(check, T, 0)))
-        flat_genomes = jnp.concatenate([g for g, _ in groups])
-        limits = jnp.concatenate([jnp.full((g.shape[0],), lim, jnp.int32) for g, lim in groups])
+            groups.append((g.samples, jnp.where(g.check, T, 0)))
+        flat_genomes = jnp.concatenate([genomes for genomes, _ in groups])
+        limits = jnp.concatenate([jnp.full((genomes.shape[0],), lim, jnp.int32) for genomes, lim in groups])
         limits = jnp.where(active, limits, 0)
         is_explorer = (jnp.arange(self.batch_size) >= N) & (jnp.arange(self.batch_size) < N + E)
         # Only the population's and explorers' steps are stored; the test and check episodes keep just their sums.
-        traj = rollout(self.env, self._policy(s, flat_genomes, warm), k_roll, limits, T, rl_hp.gamma,
-                       restart=is_explorer & cfg.restart_explorers, record=N + E)
-
+        traj = rollout(self.env, self._policy(s, flat_genomes, g.warm), k_roll, limits, T,
+                       self.rl_hparams(s.hp).gamma, restart=is_explorer & cfg.restart_explorers, record=N + E)
+        learner = g.learner
         # A learner portfolio (CERL) learns from its explorers' returns which learner should explore next.
-        if hasattr(self.learner, "observe"):
+        if self.learner.observes:
             observed = self.learner.observe(learner, traj.returns[N:N + E])
-            learner = jax.tree.map(lambda a, b: jnp.where(active & jnp.logical_not(warm), a, b), observed, learner)
+            learner = jax.tree.map(lambda a, b: jnp.where(active & jnp.logical_not(g.warm), a, b), observed, learner)
+        return g.replace(traj=traj, tested=tested, learner=learner)
 
-        # 3. Fitness: real returns, or the surrogate.
-        fitness, quality = jnp.zeros((N,)), {}
-        if N:
-            pop_genomes = jax.vmap(self.unravel)(samples)
-            fitness = traj.returns[:N]
-            if cfg.surrogate != "none" and cfg.surrogate_usage == "generation":
-                surrogate = self._surrogate(s, pop_genomes, traj, source, form, rl_hp, k_states)
-                fitness = jnp.where(use_surrogate, surrogate, fitness)
-                if cfg.surrogate_check_every:
-                    true = traj.returns[-N:]
-                    quality = jax.tree.map(lambda q: jnp.where(check, q, jnp.nan),
-                                           surrogate_quality(true, surrogate))
-                    quality = {f"surrogate_{k}": v for k, v in quality.items()}
-            fitness = jnp.where(warm, 0.0, fitness)
+    def _fitness(self, s: State, g: "Generation", k_states) -> "Generation":
+        """3. Fitness: real returns, or the surrogate (with ``surrogate_check_every``, also its quality against
+        the real returns played beside it)."""
+        cfg, N = self.config, self.n_pop
+        if not N:
+            return g.replace(fitness=jnp.zeros((N,)))
+        pop_genomes = jax.vmap(self.unravel)(g.samples)
+        fitness, quality = g.traj.returns[:N], {}
+        if cfg.surrogate != "none" and cfg.surrogate_usage == "generation":
+            surrogate = self._surrogate(s, pop_genomes, g.traj, self.surrogate_source, self.surrogate_form,
+                                        self.rl_hparams(s.hp), k_states)
+            fitness = jnp.where(g.use_surrogate, surrogate, fitness)
+            if cfg.surrogate_check_every:
+                true = g.traj.returns[-N:]
+                quality = jax.tree.map(lambda q: jnp.where(g.check, q, jnp.nan), surrogate_quality(true, surrogate))
+                quality = {f"surrogate_{k}": v for k, v in quality.items()}
+        return g.replace(fitness=jnp.where(g.warm, 0.0, fitness), quality=quality, pop_genomes=pop_genomes)
 
-        # 4. Shared replay: every population and explorer frame is counted, and stored unless the Experience
-        #    Filter keeps only the best individuals' (the RL explorers' frames are always stored).
-        keep = jnp.concatenate([top_k_mask(fitness, hp.keep_fraction), jnp.ones((E,), bool)]) if N else None
-        rows, stored = traj.transitions(N + E, keep)
-        buffer = replay_add(s.buffer, rows, stored)
-        new_frames = traj.valid[:, :N + E].sum().astype(jnp.int32)
-        rl_frames = s.rl_frames + traj.valid[:, N:N + E].sum().astype(jnp.int32)
+    def _store(self, s: State, g: "Generation") -> "Generation":
+        """4. Shared replay: every population and explorer frame is counted, and stored unless the Experience
+        Filter keeps only the best individuals' (the RL explorers' frames are always stored)."""
+        N, E = self.n_pop, self.n_explore
+        keep = jnp.concatenate([top_k_mask(g.fitness, s.hp.keep_fraction), jnp.ones((E,), bool)]) if N else None
+        rows, stored = g.traj.transitions(N + E, keep)
+        visits = self._count_visits(s.visits, g.traj) if self.visit_grid else s.visits
+        return g.replace(buffer=replay_add(s.buffer, rows, stored), stored=stored, visits=visits,
+                         new_frames=g.traj.valid[:, :N + E].sum().astype(jnp.int32),
+                         rl_frames=s.rl_frames + g.traj.valid[:, N:N + E].sum().astype(jnp.int32))
 
-        visits = self._count_visits(s.visits, traj) if self.visit_grid else s.visits
-
-        # 5. EA update, 6. genetic soft update toward the elite (unless the elite is the RL copy itself).
-        ea, elite, rl_is_elite, soft = s.ea, jnp.int32(-1), jnp.bool_(False), jnp.bool_(False)
-        elite_genome, guide_on = None, False
-        if N:
-            if cfg.ea == "pdga":      # PD-GA's operators read the critic and what each individual played
-                ea = self.ea.tell(samples, fitness, ea_state, hp.ga, self._pd_context(s.learner, traj))
-            else:
-                ea = self.ea.tell(samples, fitness, ea_state, hp.cem if self.cem is not None else hp.ga)
-            elite = jnp.argmax(fitness).astype(jnp.int32)
-            rl_is_elite = elite == s.rl_slot
-            elite_genome = jax.tree.map(lambda x: x[elite], pop_genomes)
-            guide_on = jnp.logical_not(warm) & jnp.logical_not(rl_is_elite)
-            if cfg.soft_update:
-                soft = (s.rl_slot >= 0) & jnp.logical_not(rl_is_elite) & (hp.tau_ea > 0)
-                # The actor and, for learners that keep one (TD3, DQN), its target network.
-                moved = {name: genetic_soft_update(getattr(learner, name), elite_genome, hp.tau_ea, soft)
-                         for name in ("actor", "actor_target") if hasattr(learner, name)}
-                learner = learner.replace(**moved)
-
-        # 7. The RL learner: as many gradient iterations as frames played this generation.
-        can_train = (buffer.size >= cfg.learning_starts) & (rl_frames >= cfg.warmup_frames)
-        n_updates = jnp.where(can_train & active, new_frames, 0)
-        if cfg.interaction == "ea_master":            # its critic trained in 1b
-            n_updates, losses = master_losses.pop("n_updates"), master_losses
+    def _evolve(self, s: State, g: "Generation") -> "Generation":
+        """5. The EA's update from this generation's fitness, and its elite."""
+        N, hp = self.n_pop, s.hp
+        if not N:
+            return g.replace(ea=s.ea, elite=jnp.int32(-1), rl_is_elite=jnp.bool_(False))
+        if self.config.ea == "pdga":      # PD-GA's operators read the critic and what each individual played
+            ea = self.ea.tell(g.samples, g.fitness, g.ea_state, hp.ga, self._pd_context(s.learner, g.traj))
         else:
-            heads = None
-            if N and cfg.use_pevfa:
-                heads = jnp.concatenate([jax.vmap(self.arch.head)(pop_genomes),
-                                         self.arch.head(learner.actor)[None]])
-            # Elite Policy Guide: the actor also imitates this generation's elite (unless that is the RL copy).
-            guide = dict(guide=elite_genome, guide_on=guide_on) if cfg.policy_guide else {}
-            learner, losses = self.learner.train(learner, buffer, k_train, n_updates, rl_hp, heads,
-                                                 ea_active=s.generation > 0, **guide)
+            ea = self.ea.tell(g.samples, g.fitness, g.ea_state, hp.cem if self.cem is not None else hp.ga)
+        elite = jnp.argmax(g.fitness).astype(jnp.int32)
+        return g.replace(ea=ea, elite=elite, rl_is_elite=elite == s.rl_slot,
+                         elite_genome=jax.tree.map(lambda x: x[elite], g.pop_genomes))
 
-        # 8. Inject the RL actor into the worst slot (it appears there next generation); in RL-Master it holds
-        #    the first (the elite) slot every generation.
-        inject = (cfg.inject_every > 0) & (s.generation % max(cfg.inject_every, 1) == 0) if N else False
-        if N and cfg.interaction == "rl_master":
+    def _influence(self, s: State, g: "Generation") -> "Generation":
+        """6. The population's influence on the RL actor: the genetic soft update toward the elite (unless the
+        elite is the RL copy itself), and the switch of the Elite Policy Guide (applied by the learner)."""
+        if not self.n_pop:
+            return g.replace(soft=jnp.bool_(False))
+        guide_on = jnp.logical_not(g.warm) & jnp.logical_not(g.rl_is_elite)
+        if not self.config.soft_update:
+            return g.replace(guide_on=guide_on, soft=jnp.bool_(False))
+        soft = (s.rl_slot >= 0) & jnp.logical_not(g.rl_is_elite) & (s.hp.tau_ea > 0)
+        # The actor and, for learners that keep one (TD3, DQN), its target network.
+        moved = {name: genetic_soft_update(getattr(g.learner, name), g.elite_genome, s.hp.tau_ea, soft)
+                 for name in self.learner.soft_updated}
+        return g.replace(learner=g.learner.replace(**moved), soft=soft, guide_on=guide_on)
+
+    def _learn(self, s: State, g: "Generation", k_train, active) -> "Generation":
+        """7. The RL learner: as many gradient iterations as frames played this generation (EA-Master's critic
+        was trained in 1b)."""
+        cfg, N = self.config, self.n_pop
+        can_train = (g.buffer.size >= cfg.learning_starts) & (g.rl_frames >= cfg.warmup_frames)
+        n_updates = jnp.where(can_train & active, g.new_frames, 0)
+        if cfg.interaction == "ea_master":
+            losses = dict(g.master_losses)
+            return g.replace(n_updates=losses.pop("n_updates"), losses=losses)
+        heads = None
+        if N and cfg.use_pevfa:
+            heads = jnp.concatenate([jax.vmap(self.arch.head)(g.pop_genomes), self.arch.head(g.learner.actor)[None]])
+        # Elite Policy Guide: the actor also imitates this generation's elite (unless that is the RL copy).
+        guide = dict(guide=g.elite_genome, guide_on=g.guide_on) if cfg.policy_guide else {}
+        learner, losses = self.learner.train(g.learner, g.buffer, k_train, n_updates, self.rl_hparams(s.hp), heads,
+                                             ea_active=s.generation > 0, **guide)
+        return g.replace(learner=learner, n_updates=n_updates, losses=losses)
+
+    def _inject(self, s: State, g: "Generation") -> "Generation":
+        """8. Inject the RL actor into the worst slot (it appears there next generation); in RL-Master it holds
+        the first (the elite) slot every generation; a GA's next population is reordered, so its last slot (never
+        an elite) takes it."""
+        cfg, N = self.config, self.n_pop
+        if not N:
+            return g.replace(rl_slot=s.rl_slot)
+        inject = (cfg.inject_every > 0) & (s.generation % max(cfg.inject_every, 1) == 0)
+        if cfg.interaction == "rl_master":
             rl_slot = jnp.int32(0)
-        elif N and self.cem is None:    # a GA's next population is reordered: its last slot is never an elite
+        elif self.cem is None:
             rl_slot = jnp.where(inject, self.ea.injection_slot, -1).astype(jnp.int32)
         else:
-            rl_slot = worst_slot(fitness, inject) if N else s.rl_slot
+            rl_slot = worst_slot(g.fitness, inject)
+        return g.replace(rl_slot=rl_slot)
 
+    def _next_state(self, s: State, g: "Generation", key) -> State:
+        N = self.n_pop
+        return s.replace(key=key, learner=g.learner, buffer=g.buffer, ea=g.ea, rl_slot=g.rl_slot,
+                         champion=g.samples[g.elite] if N else s.champion,
+                         has_champion=jnp.logical_not(g.warm) if N else s.has_champion,
+                         frames=s.frames + g.new_frames, rl_frames=g.rl_frames, last_frames=g.new_frames,
+                         generation=s.generation + 1, visits=g.visits)
+
+    def _metrics(self, s: State, g: "Generation") -> dict:
+        N, E, n_test = self.n_pop, self.n_explore, self.n_test
         nan = jnp.float32(jnp.nan)
         tests = {}
         if n_test:
             rl_tests = slice(N + E + (n_test if N else 0), N + E + (2 * n_test if N else n_test))
-            tests = self._test_metrics(traj, rl_tests, "rl_test", valid=tested)
+            tests = self._test_metrics(g.traj, rl_tests, "rl_test", valid=g.tested)
             if N:
-                tests.update(self._test_metrics(traj, slice(N + E, N + E + n_test), "champion_test",
+                tests.update(self._test_metrics(g.traj, slice(N + E, N + E + n_test), "champion_test",
                                                 valid=s.has_champion))
-        metrics = {
-            "generation": s.generation, "frames": s.frames + new_frames, "rl_frames": rl_frames,
-            "fitness": fitness, "used_surrogate": use_surrogate, "elite": elite, "rl_is_elite": rl_is_elite,
-            "soft_update": soft, "n_updates": n_updates,
-            "explore_return": traj.episode_return(slice(N, N + E)),
+        return {
+            "generation": s.generation, "frames": s.frames + g.new_frames, "rl_frames": g.rl_frames,
+            "fitness": g.fitness, "used_surrogate": g.use_surrogate, "elite": g.elite, "rl_is_elite": g.rl_is_elite,
+            "soft_update": g.soft, "n_updates": g.n_updates,
+            "explore_return": g.traj.episode_return(slice(N, N + E)),
             "champion_test_return": nan, "rl_test_return": nan, **tests,
-            "params_finite": _all_finite((learner, ea)),
-            "stored_frames": stored.sum().astype(jnp.int32),
-            **quality,
-            **losses,
+            "params_finite": _all_finite((g.learner, g.ea)),
+            "stored_frames": g.stored.sum().astype(jnp.int32),
+            **g.quality,
+            **g.losses,
         }
-        new = s.replace(key=key, learner=learner, buffer=buffer, ea=ea, rl_slot=rl_slot,
-                        champion=samples[elite] if N else s.champion,
-                        has_champion=jnp.logical_not(warm) if N else s.has_champion,
-                        frames=s.frames + new_frames, rl_frames=rl_frames, last_frames=new_frames,
-                        generation=s.generation + 1,
-                        visits=visits)
-        return new, metrics
 
     def _own_policy(self, s: State) -> jax.Array:
         """The flat genome of the policy the algorithm reports beside its champion: the RL actor, or in EA-Master

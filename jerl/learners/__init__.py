@@ -1,17 +1,40 @@
 """Gradient learners (the "RL" half of ERL). Each is init / train over explicit state, and offers the ERL step
-what it needs from an RL agent:
-
-    init(key, hp) -> state             state.shared, state.actor (a genome in the architecture's format)
-    train(state, buffer, key, n, hp, heads, ea_active) -> (state, mean losses)   n: a traced update count
-    explore(state, obs, key, hp, frames) -> actions     the RL actor's exploration policy (frames: RL frames so far)
-    q_value(state, obs, action) -> [B]          the critic the fitness surrogate bootstraps with
-    observe(state, explorer_returns) -> state   optional: told the explorers' returns after each rollout (CERL's
-                                                portfolio allocates its explorers with it)
-
-Learners are imported lazily so that a run pays only for its own."""
+what ``Learner`` below declares. Learners are imported lazily so that a run pays only for its own."""
 from __future__ import annotations
 
+from typing import Any, ClassVar, Protocol, runtime_checkable
+
 LEARNERS = ("td3", "sac", "dqn")
+
+
+@runtime_checkable
+class Learner(Protocol):
+    """What the generation step needs from an RL learner. Optional capabilities are declared as class
+    attributes, so the step reads them instead of probing the learner or its state:
+
+    * ``observes``: the learner has ``observe(state, explorer_returns) -> state``, told the explorers' returns
+      after each rollout (CERL's portfolio allocates its explorers with it).
+    * ``soft_updated``: the fields of its state that the genetic soft update moves toward the elite (the actor,
+      and its target network where the learner keeps one); () where nothing may be moved.
+
+    Capabilities that only some presets use are methods the step calls only where the config asks for them:
+    ``improve`` (EA-Master's gradient phase, TD3) and ``pevfa_value`` (the PeVFA surrogate, TD3 with use_pevfa).
+    """
+    observes: ClassVar[bool]
+    soft_updated: ClassVar[tuple]
+
+    def init(self, key, hp=None) -> Any:
+        """The learner's state: ``state.shared`` and ``state.actor`` (a genome in the architecture's format)."""
+
+    def train(self, state, buffer, key, num_updates, hp, heads=None, ea_active=True, **guide) -> tuple[Any, dict]:
+        """``num_updates`` (traced) gradient iterations on ``buffer``; (state, mean losses). ``heads`` are the
+        population's linear heads for the PeVFA, ``guide``/``guide_on`` the Elite Policy Guide's target."""
+
+    def explore(self, state, obs, key, hp, frames=None) -> Any:
+        """The RL actor's exploration actions for ``obs`` (``frames``: RL frames so far, for schedules)."""
+
+    def q_value(self, state, obs, action) -> Any:
+        """[B] the critic's value, which the fitness surrogates bootstrap with."""
 
 
 def make_learner(config, arch):

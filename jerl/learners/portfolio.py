@@ -16,7 +16,7 @@ into the population every 5 generations; jerl's injection moves one actor, the b
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -51,6 +51,10 @@ class PortfolioState:
 
 @dataclasses.dataclass(frozen=True)
 class Portfolio:
+    # Declared capabilities (jerl.learners.Learner): told the explorers' returns after each rollout; its actor is
+    # the best learner's, read-only, so nothing can be soft-updated (config.validate refuses soft_update).
+    observes: ClassVar[bool] = True
+    soft_updated: ClassVar[tuple] = ()
     td3: TD3
     gammas: tuple
     n_explorers: int

@@ -16,7 +16,7 @@ is the reference's single optimiser exactly; the two learning rates exist so Evo
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -91,6 +91,9 @@ def _hard_copy(copy, online, target):
 
 @dataclasses.dataclass(frozen=True)
 class DQN:
+    # Declared capabilities (jerl.learners.Learner): the soft update moves the Q head (or network) and its target.
+    observes: ClassVar[bool] = False
+    soft_updated: ClassVar[tuple] = ("actor", "actor_target")
     obs_shape: tuple                 # (H, W, C); MinAtar: (10, 10, C)
     n_actions: int
     channels: int = 16               # conv filters

@@ -32,7 +32,7 @@ the learner state has TD3's layout.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -77,6 +77,10 @@ class SACState:
 
 @dataclasses.dataclass(frozen=True)
 class SAC:
+    # Declared capabilities (jerl.learners.Learner): SAC keeps no target actor, so the soft update moves the actor
+    # (its mean network) alone.
+    observes: ClassVar[bool] = False
+    soft_updated: ClassVar[tuple] = ("actor",)
     arch: Any                       # jerl.architectures.Shared | Private
     critic_hidden: tuple = (256, 256)
     batch_size: int = 256

@@ -6,7 +6,7 @@ ERL-Re2 does (see ``losses.py``). With the private architecture it is plain TD3.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -53,6 +53,10 @@ class TD3State:
 
 @dataclasses.dataclass(frozen=True)
 class TD3:
+    # Declared capabilities (jerl.learners.Learner): no portfolio to tell; the genetic soft update moves the actor
+    # and its target network.
+    observes: ClassVar[bool] = False
+    soft_updated: ClassVar[tuple] = ("actor", "actor_target")
     arch: Any                       # jerl.architectures.Shared | Private
     critic_hidden: tuple = (400, 300)
     batch_size: int = 128

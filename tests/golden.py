@@ -1,0 +1,95 @@
+"""Golden metrics: a few generations of every preset on a tiny task with a fixed seed, on the CPU, pinned in
+``tests/data/golden-metrics.json`` so that a refactor of the generation step can show it changes no number
+(``tests/test_golden.py`` compares; issue 28 asks for it before the step is touched).
+
+    python tests/golden.py --write     # re-pin, only when a change is MEANT to change the numbers (say why)
+    python tests/golden.py             # print how far today's numbers are from the pinned ones
+
+Every case runs its preset with small sizes (short warm-up, a small buffer and batch) for enough generations
+that the warm-up ends, the learner trains, the EA evolves and (where the preset has them) the surrogate, the soft
+update and the injection act. Recorded: every metric of every generation, and per state component (learner, EA,
+buffer, champion) the float64 sum and sum of squares of all its leaves, which moves if any number inside moves.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import jax
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from jerl import presets  # noqa: E402
+from jerl.train import make_train, stack_hparams  # noqa: E402
+
+PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "golden-metrics.json")
+GENERATIONS = 6
+_SMALL = dict(hidden=(16, 16), critic_hidden=(16, 16), batch_size=16, buffer_size=4_000, warmup_frames=100,
+              learning_starts=100, horizon=10, num_test_episodes=2, gens_per_chunk=GENERATIONS)
+# name -> (preset, task, Config overrides)
+CASES = {
+    **{f"{algo}-point": (algo, "point", _SMALL) for algo in presets.names() if algo not in ("dqn", "cem-rl")},
+    "cem-rl-point": ("cem-rl", "point", dict(_SMALL, warmup_frames=0)),   # EA-Master plays from frame 0
+    "evorainbow-pendulum": ("evorainbow", "pendulum", dict(_SMALL, horizon=20)),
+    "dqn-breakout": ("dqn", "breakout", dict(_SMALL, hidden=(8,), batch_size=8, warmup_frames=40,
+                                               learning_starts=20, horizon=5, env_options=(("episode_length", 40),))),
+    "evorainbow-breakout": ("evorainbow", "breakout", dict(_SMALL, hidden=(8,), batch_size=8, warmup_frames=40,
+                                                           learning_starts=20, horizon=5, pop_size=3,
+                                                           env_options=(("episode_length", 40),))),
+}
+
+
+def _fingerprint(tree) -> list[float]:
+    leaves = [np.asarray(x, np.float64) for x in jax.tree.leaves(tree)]
+    return [float(sum(x.sum() for x in leaves)), float(sum((x * x).sum() for x in leaves))]
+
+
+def run_case(name: str) -> dict:
+    algo, env, overrides = CASES[name]
+    config, hp = presets.make(algo, env, **overrides)
+    _, init, run_chunk = make_train(config)
+    states = init(jax.random.PRNGKey(0)[None], stack_hparams([hp]))
+    states, metrics = run_chunk(states)
+    metrics = {k: np.asarray(v)[0].tolist() for k, v in jax.device_get(metrics).items()}
+    one = jax.tree.map(lambda x: x[0], states)
+    state = {part: _fingerprint(getattr(one, part)) for part in ("learner", "ea", "buffer", "champion")}
+    return {"metrics": metrics, "state": state}
+
+
+def load() -> dict:
+    with open(PATH) as f:
+        return json.load(f)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--write", action="store_true")
+    p.add_argument("cases", nargs="*", default=list(CASES))
+    a = p.parse_args()
+    out = {"jax": jax.__version__, "device": jax.devices()[0].device_kind, "generations": GENERATIONS,
+           "cases": {}}
+    for name in a.cases:
+        out["cases"][name] = run_case(name)
+        print(name, "done", flush=True)
+    if a.write:
+        os.makedirs(os.path.dirname(PATH), exist_ok=True)
+        with open(PATH, "w") as f:
+            json.dump(out, f, indent=1, sort_keys=True)
+        print(f"wrote {PATH}")
+    else:
+        pinned = load()["cases"]
+        for name, got in out["cases"].items():
+            ref = pinned.get(name)
+            if ref is None:
+                print(f"{name}: not pinned")
+                continue
+            worst = max(float(np.nanmax(np.abs(np.asarray(got["state"][k]) - np.asarray(ref["state"][k]))))
+                        for k in got["state"])
+            print(f"{name}: largest state-fingerprint difference {worst:.3g}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,53 @@
+"""A refactor of the generation step changes no number: every preset's first generations on a tiny task match the
+metrics pinned in tests/data/golden-metrics.json (made by ``python tests/golden.py --write``; see its docstring).
+
+Integers and flags must match exactly. Floats must match to 1e-6 (relative): on the machine that pinned them (x86-64,
+jax 0.10.2 CPU) they match bit for bit, and the tolerance only leaves room for another CPU's vector units; a
+changed computation (another order of updates, another random draw, a dropped term) moves them far more.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import golden  # noqa: E402
+
+PINNED = golden.load()
+
+
+def assert_same(got, want, where: str):
+    got, want = np.asarray(got), np.asarray(want)
+    assert got.shape == want.shape, f"{where}: shape {got.shape}, pinned {want.shape}"
+    if want.dtype.kind in "biu":
+        np.testing.assert_array_equal(got, want, err_msg=where)
+    else:
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7, equal_nan=True, err_msg=where)
+
+
+def test_every_preset_is_pinned():
+    assert sorted(PINNED["cases"]) == sorted(golden.CASES)
+    assert PINNED["generations"] == golden.GENERATIONS
+
+
+@pytest.mark.parametrize("name", sorted(golden.CASES))
+def test_metrics_match_the_pinned_run(name):
+    got, want = golden.run_case(name), PINNED["cases"][name]
+    assert sorted(got["metrics"]) == sorted(want["metrics"]), f"{name}: the metrics logged changed"
+    for key in sorted(want["metrics"]):
+        assert_same(got["metrics"][key], want["metrics"][key], f"{name}: metric {key}")
+    for part in sorted(want["state"]):
+        assert_same(got["state"][part], want["state"][part], f"{name}: state.{part} (sum, sum of squares)")
+
+
+def test_the_comparison_catches_a_changed_number():
+    case = PINNED["cases"]["td3-point"]
+    key = next(k for k, v in sorted(case["metrics"].items())
+               if np.asarray(v).dtype.kind == "f" and np.isfinite(np.asarray(v, np.float64)).any())
+    moved = (np.asarray(case["metrics"][key], np.float64) * (1 + 1e-5) + 1e-6).tolist()
+    with pytest.raises(AssertionError):
+        assert_same(moved, case["metrics"][key], key)
