@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from typing import Optional
 
@@ -16,8 +17,8 @@ def train(
     seeds: Optional[tuple[int, ...]] = None,
     out: Optional[str] = None,
     resume: Optional[str] = None,
-    checkpoint_every: int = 10,
-    keep_checkpoints: int = 3,
+    checkpoint_every: Optional[int] = None,
+    keep_checkpoints: Optional[int] = None,
     backend: Optional[str] = None,
     episode_length: Optional[int] = None,
     pop_size: Optional[int] = None,
@@ -39,9 +40,12 @@ def train(
         seeds: one run per seed, vmapped together; default 0.
         out: output folder (config.json, metrics.csv, tb/, checkpoints/, final.json); default runs/ALGO-ENV-TIME.
         resume: a run folder to continue exactly where its last checkpoint left it (its saved config is used;
-            flags given with it must agree with that config).
-        checkpoint_every: save the whole training state every this many chunks (0: only at the end).
-        keep_checkpoints: how many checkpoints to keep.
+            flags that change the run must agree with it, --cfg, --hp and --visit-bins included; those that only
+            say when to save or stop, --checkpoint-every, --keep-checkpoints and --max-wall-s, may change). A
+            finished run is left as it is.
+        checkpoint_every: save the whole training state every this many chunks (0: only at the end); default 10,
+            or on --resume the run's own.
+        keep_checkpoints: how many checkpoints to keep; default 3, or on --resume the run's own.
         backend: physics backend of Brax tasks (mjx, positional, generalized, spring).
         episode_length: time limit of an episode.
         pop_size: population size (EA presets).
@@ -64,14 +68,22 @@ def train(
     from jerl.config import replace_hparams
     from jerl.train import load_run, train as run_train
 
+    if seeds is not None and not seeds:
+        raise SystemExit("--seeds needs at least one seed (without the flag: seed 0)")
     if resume is not None:
+        if out is not None and os.path.abspath(out) != os.path.abspath(resume):
+            raise SystemExit(f"--out {out} with --resume {resume}: a resumed run goes on in its own folder; copy "
+                             "the folder first to continue it elsewhere")
         config, hparams, saved_seeds = load_run(resume)
+        # Every flag that shapes the run goes into the config, so that a resume compares it with the saved one
+        # (and refuses a change) rather than ignoring it.
         given = {k: v for k, v in dict(env=env, algo=algo, frames=frames, pop_size=pop_size, num_envs=num_envs,
-                                       gens_per_chunk=gens_per_chunk).items() if v is not None}
+                                       gens_per_chunk=gens_per_chunk, visit_bins=visit_bins).items()
+                 if v is not None}
         options = dict(config.env_options)
         options.update({k: v for k, v in dict(backend=backend, episode_length=episode_length).items()
                         if v is not None})
-        config = config.replace(**given, env_options=tuple(sorted(options.items())))
+        config = config.replace(**given, **_parse_config(cfg), env_options=tuple(sorted(options.items())))
         overrides = _parse_overrides(hp)
         hparams = [replace_hparams(h, overrides) for h in hparams]
         _, summary = run_train(config, hparams, seeds or saved_seeds, out_dir=resume, progress=progress,
@@ -163,10 +175,26 @@ def _parse_overrides(items) -> dict:
 
 
 def main(argv=None) -> None:
+    from jerl.checkpoint import CheckpointError
+    from jerl.lock import RunInUseError
+    from jerl.train import RunInterrupted
     try:
         tyro.extras.subcommand_cli_from_dict({"train": train, "list": list_}, args=argv)
-    except (ValueError, FileNotFoundError, FloatingPointError) as e:   # these name the cause: no traceback
-        raise SystemExit(f"error: {e}") from None
+    except RunInterrupted as e:             # checkpointed; the exit status says which signal, as the shell's does
+        print(e, file=sys.stderr, flush=True)
+        raise SystemExit(128 + e.signum) from None
+    # These name the cause (jerl's own OSErrors name the file and what could not be written): no traceback.
+    except (ValueError, OSError, FloatingPointError, CheckpointError, RunInUseError) as e:
+        raise SystemExit(f"error: {_one_line(e)}") from None
+
+
+def _one_line(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.strerror:        # str() would prefix "[Errno 28] "
+        text = f"{e.strerror}: {e.filename}" if e.filename else e.strerror
+    else:
+        text = str(e)
+    lines = text.strip().splitlines()
+    return lines[0] if lines else type(e).__name__
 
 
 if __name__ == "__main__":

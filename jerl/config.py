@@ -196,6 +196,11 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
          "env_options", config.env_options, "a tuple of (name, value) pairs")
     need(config.batch_size <= config.buffer_size, "batch_size", config.batch_size,
          f"<= buffer_size ({config.buffer_size})")
+    # Learning waits for learning_starts rows in the buffer, which never holds more than buffer_size: a larger
+    # value would run to the end without a single update.
+    need(config.learning_starts <= config.buffer_size, "learning_starts", config.learning_starts,
+         f"<= buffer_size ({config.buffer_size}): the replay buffer never holds more rows, so learning would "
+         "never start")
     if config.ea != "none":
         need(config.pop_size >= 2, "pop_size", config.pop_size, f">= 2 with ea={config.ea!r}")
     else:

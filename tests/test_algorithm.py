@@ -798,8 +798,8 @@ def test_test_returns_are_read_from_the_test_slots_when_surrogate_checks_follow_
     # no step (return 0). The RL actor's and the champion's test returns must still be their own: exactly the
     # counter's return.
     config, hp = presets.make("evorainbow", COUNTER, pop_size=3, hidden=(8, 8), critic_hidden=(8, 8), horizon=5,
-                              warmup_frames=COUNTER_T, learning_starts=10_000, num_test_episodes=2,
-                              buffer_size=2_000, batch_size=16, surrogate_check_every=1000)
+                              warmup_frames=COUNTER_T, learning_starts=2_000, num_test_episodes=2,
+                              buffer_size=2_000, batch_size=16, surrogate_check_every=1000)   # no update in 4 gens
     compiled = Compiled(config, hp.replace(theta=jnp.float32(1.0)))       # never the surrogate: never a check
     assert compiled.algo.batch_size == 3 + 1 + 2 + 2 + 3
     _, metrics = compiled.run(0, 4)
