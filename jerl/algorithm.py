@@ -31,7 +31,7 @@ from jerl.ea.ga import GA, BehaviourGA, layout_from_tree
 from jerl.ea.pdga import PDContext, PDGA
 from jerl.learners import make_learner
 from jerl.mechanisms.influence import genetic_soft_update
-from jerl.mechanisms.injection import place_rl, worst_slot
+from jerl.mechanisms.injection import place_rl
 from jerl.mechanisms.diagnostics import surrogate_quality
 from jerl.mechanisms.surrogate import buffer_fitness, generation_control, hstep_bootstrap, top_k_mask
 from jerl.replay import ReplayState, replay_add, replay_init, replay_sample
@@ -232,7 +232,7 @@ class ERL:
         ea_state = s.ea
         if cfg.interaction == "rl_master":     # RL-Master (Supe-RL): the EA searches around the RL actor
             ea_state = self.ea.recentre(s.ea, g.rl_flat)
-        if self.cem_wide is not None:
+        if cfg.surrogate_usage == "individual":
             candidates = self.cem_wide.ask(k_ask, ea_state)
             pre = self._surrogate(s, jax.vmap(self.unravel)(candidates), None, self.surrogate_source, "buffer",
                                   self.rl_hparams(hp), k_coin)
@@ -320,10 +320,9 @@ class ERL:
         N, hp = self.n_pop, s.hp
         if not N:
             return g.replace(ea=s.ea, elite=jnp.int32(-1), rl_is_elite=jnp.bool_(False))
-        if self.config.ea == "pdga":      # PD-GA's operators read the critic and what each individual played
-            ea = self.ea.tell(g.samples, g.fitness, g.ea_state, hp.ga, self._pd_context(s.learner, g.traj))
-        else:
-            ea = self.ea.tell(g.samples, g.fitness, g.ea_state, hp.cem if self.cem is not None else hp.ga)
+        # PD-GA's operators read the critic and what each individual played; the other EAs need no context.
+        context = self._pd_context(s.learner, g.traj) if self.ea.uses_context else None
+        ea = self.ea.tell(g.samples, g.fitness, g.ea_state, getattr(hp, self.ea.params_group), context)
         elite = jnp.argmax(g.fitness).astype(jnp.int32)
         return g.replace(ea=ea, elite=elite, rl_is_elite=elite == s.rl_slot,
                          elite_genome=jax.tree.map(lambda x: x[elite], g.pop_genomes))
@@ -361,19 +360,14 @@ class ERL:
         return g.replace(learner=learner, n_updates=n_updates, losses=losses)
 
     def _inject(self, s: State, g: "Generation") -> "Generation":
-        """8. Inject the RL actor into the worst slot (it appears there next generation); in RL-Master it holds
-        the first (the elite) slot every generation; a GA's next population is reordered, so its last slot (never
-        an elite) takes it."""
+        """8. Inject the RL actor where the EA's own rule puts it (CEM: the worst sample's slot; a GA: a slot that
+        never holds an elite); it appears there next generation. In RL-Master it holds the first (the elite) slot
+        every generation."""
         cfg, N = self.config, self.n_pop
         if not N:
             return g.replace(rl_slot=s.rl_slot)
         inject = (cfg.inject_every > 0) & (s.generation % max(cfg.inject_every, 1) == 0)
-        if cfg.interaction == "rl_master":
-            rl_slot = jnp.int32(0)
-        elif self.cem is None:
-            rl_slot = jnp.where(inject, self.ea.injection_slot, -1).astype(jnp.int32)
-        else:
-            rl_slot = worst_slot(g.fitness, inject)
+        rl_slot = jnp.int32(0) if cfg.interaction == "rl_master" else self.ea.rl_slot(g.fitness, inject)
         return g.replace(rl_slot=rl_slot)
 
     def _next_state(self, s: State, g: "Generation", key) -> State:

@@ -32,3 +32,23 @@ def test_a_learner_without_a_declaration_is_not_a_learner():
         def explore(self, *a, **k): ...
         def q_value(self, *a, **k): ...
     assert not isinstance(Incomplete(), Learner)
+
+
+EA_CASES = {"cem": "evorainbow", "ga": "erl", "pdga": "pderl", "bga": "erl-re2"}
+
+
+@pytest.mark.parametrize("ea", sorted(EA_CASES))
+def test_every_ea_names_its_params_and_its_injection_rule(ea):
+    import jax.numpy as jnp
+
+    from jerl.config import HParams
+
+    algo = ERL(presets.make(EA_CASES[ea], "point")[0])
+    assert algo.config.ea == ea
+    assert algo.ea.params_group in HParams.groups()
+    assert algo.ea.uses_context == (ea == "pdga")
+    fitness = jnp.array([3.0, -1.0, 2.0] + [5.0] * (algo.n_pop - 3))
+    slot = int(algo.ea.rl_slot(fitness, jnp.bool_(True)))
+    # CEM samples afresh: the worst sample's slot; a GA's next population puts elites first: its last slot.
+    assert slot == (1 if ea == "cem" else algo.n_pop - 1)
+    assert int(algo.ea.rl_slot(fitness, jnp.bool_(False))) == -1

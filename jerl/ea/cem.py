@@ -7,10 +7,14 @@ pytree, so sweeping them with vmap compiles once.
 
 from __future__ import annotations
 
+from typing import Any, ClassVar
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+
+from jerl.mechanisms.injection import worst_slot
 
 
 @struct.dataclass
@@ -30,6 +34,11 @@ class CEMState:
 
 
 class SepCEM:
+    # What the generation step reads from every EA (jerl.ea): its group of the traced hyperparameters, and
+    # whether ``tell`` needs a context (PD-GA's critic and states); CEM needs none.
+    params_group: ClassVar[str] = "cem"
+    uses_context: ClassVar[bool] = False
+
     def __init__(self, num_params: int, pop_size: int, parents: int | None = None, antithetic: bool = False):
         if num_params < 1:
             raise ValueError(f"num_params must be >= 1, got {num_params}")
@@ -77,8 +86,15 @@ class SepCEM:
         variance kept."""
         return state.replace(mean=jnp.asarray(genome, state.mean.dtype))
 
+    def rl_slot(self, fitness: jax.Array, inject) -> jax.Array:
+        """Where the RL actor is injected (it appears there next generation), or -1: CEM samples afresh every
+        generation, so it takes the slot of this generation's worst sample."""
+        return worst_slot(fitness, inject)
+
     def tell(self, samples: jax.Array, fitness: jax.Array, state: CEMState,
-             params: CEMParams) -> CEMState:
+             params: CEMParams, context: Any = None) -> CEMState:
+        """The distribution refitted to the best ``parents`` samples (``context`` is unused: CEM reads only the
+        fitness)."""
         if samples.shape != (self.pop_size, self.num_params):
             raise ValueError(f"samples must have shape ({self.pop_size}, {self.num_params}), "
                              f"got {samples.shape}")

@@ -72,7 +72,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -289,6 +289,9 @@ class GA:
       mutation: "erl" or "binomial" (how many entries of a chosen matrix; see the module docstring).
       tournament_size: 3 in ERL.
     """
+    params_group: ClassVar[str] = "ga"        # its group of the traced hyperparameters (hp.ga)
+    uses_context: ClassVar[bool] = False      # tell reads the genomes and fitness only (PD-GA: more)
+
 
     SCHEMES = ("erl", "tournament")
     CROSSOVERS = ("neuron", "kpoint", "kpoint_layers")
@@ -416,6 +419,11 @@ class GA:
     def injection_slot(self) -> int:
         """A slot of the new population that never holds an elite (the last one)."""
         return self.pop_size - 1
+
+    def rl_slot(self, fitness: jax.Array, inject) -> jax.Array:
+        """Where the RL actor is injected, or -1: the next population is reordered (elites first), so it takes
+        ``injection_slot``, which never holds an elite."""
+        return jnp.where(inject, self.injection_slot, -1).astype(jnp.int32)
 
     # -- selection --
 

@@ -21,7 +21,7 @@ mutated with its weights.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from typing import Callable, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -69,6 +69,8 @@ class PDGA(GA):
             if len(b.shape) >= 2:
                 mask = mask.at[b.offset:b.stop].set(True)
         self.matrix_mask = mask
+
+    uses_context: ClassVar[bool] = True    # its operators read the critic, the policy and the states played
 
     def tell(self, population: jax.Array, fitness: jax.Array, state: GAState, params: GAParams,
              context: PDContext | None = None) -> GAState:
