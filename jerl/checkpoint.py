@@ -47,6 +47,7 @@ class Checkpointer:
     def save(self, step: int, state: Any, meta: dict, primary: bool = True) -> None:
         """``primary``: this process writes the checksums (with several processes, process 0, once every
         process has written its shards)."""
+        _drop_orphaned_callbacks()
         try:
             with _quiet_orbax():
                 self._manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
@@ -169,6 +170,23 @@ def _named(message: str):
         yield
     except Exception as e:
         raise CheckpointError(f"{message}: {_reason(e)}") from None
+
+
+def _drop_orphaned_callbacks() -> None:
+    """After a failed save, TensorStore's writes still in flight complete into orbax's event loop, which is closed
+    by then: each prints a "RuntimeError: Event loop is closed" traceback through ``sys.unraisablehook`` (300 lines
+    on a full disk) while orbax unwinds. Those alone are dropped, from the first save on."""
+    before = sys.unraisablehook
+    if getattr(before, "_jerl_drops_orphans", False):
+        return
+
+    def hook(unraisable):
+        e = unraisable.exc_value
+        if not (isinstance(e, RuntimeError) and str(e) == "Event loop is closed"):
+            before(unraisable)
+
+    hook._jerl_drops_orphans = True
+    sys.unraisablehook = hook
 
 
 @contextlib.contextmanager

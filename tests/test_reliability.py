@@ -277,9 +277,21 @@ def test_a_full_disk_stops_the_run_with_one_line_and_keeps_what_was_written(stra
     assert 1 <= meta["rows"] <= len(rows) - 1
 
 
+class _Unraisable:
+    """Raises in ``__del__``, where Python can only pass the error to ``sys.unraisablehook``."""
+
+    def __init__(self, message):
+        self.message = message
+
+    def __del__(self):
+        raise RuntimeError(self.message)
+
+
 def test_a_checkpoint_that_cannot_be_written_names_its_folder_and_leaves_no_temporary_one(tmp_path, monkeypatch):
     import orbax.checkpoint as ocp
     tree = {"a": jnp.arange(1000.0), "b": jnp.ones((3, 4))}
+    printed = []                                 # what Python would print as "Exception ignored in ..."
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: printed.append(str(u.exc_value)))
     ckpt = Checkpointer(str(tmp_path / "ck"))
     ckpt.save(1, tree, {"chunks": 1})
 
@@ -297,6 +309,11 @@ def test_a_checkpoint_that_cannot_be_written_names_its_folder_and_leaves_no_temp
     assert type(e.value).__name__ == "CheckpointError"
     assert str(e.value) == f"cannot write checkpoint 2 to {tmp_path / 'ck'}: No space left on device"
     assert sorted(os.listdir(tmp_path / "ck")) == ["1"]
+    # TensorStore's writes still in flight complete into orbax's closed event loop, each with a traceback (300
+    # lines on a real full disk): those are dropped, nothing else is.
+    for message in ("Event loop is closed", "something else"):
+        _Unraisable(message)
+    assert printed == ["something else"]
     monkeypatch.undo()
     state, meta = ckpt.restore(jax.eval_shape(lambda: tree))
     assert meta == {"chunks": 1}
