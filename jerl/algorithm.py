@@ -1,7 +1,11 @@
-"""One generation of an ERL algorithm in the Parallel interaction mode, as one pure function.
+"""One generation of an ERL algorithm, as one pure function of explicit state.
 
-EvoRainbow, EvoRainbow-Exp and plain TD3 are all this step with different static structure (``Config``) and
-numbers (``HParams``): TD3 is the step with no population.  The step reads in the order of the release
+Every preset of ``jerl.presets`` (EvoRainbow, EvoRainbow-Exp, the ERL family, CEM-RL, and plain TD3, SAC and
+DQN) is this step with different static structure (``Config``) and numbers (``HParams``): the three interaction
+modes (Parallel, EA-Master, RL-Master), the EAs, learners and surrogates are parts of it, and TD3 is the step with
+no population. ``ERL.step`` calls the phases of a generation in the paper's order, each a method that owns its
+branches; the learners and EAs declare what the step may ask of them (``jerl.learners.Learner``; every EA's
+``params_group``, ``uses_context`` and ``rl_slot``). The step reads in the order of the release
 (see ``docs``/README for the one deliberate difference: the RL actor's exploration episode is played in the
 same batched rollout as the population's evaluation, so it uses the actor from before this generation's
 genetic soft update).
@@ -99,7 +103,8 @@ def _all_finite(tree) -> jax.Array:
 
 
 class ERL:
-    """Static structure of a run; ``init`` and ``step`` are pure and jit/vmap-safe."""
+    """Static structure of one run of any preset (the env, the architecture, the learner, the EA); ``init`` and
+    ``step`` are pure and jit/vmap-safe."""
 
     def __init__(self, config: Config):
         self.config = config
