@@ -83,7 +83,7 @@ def train(
         options = dict(config.env_options)
         options.update({k: v for k, v in dict(backend=backend, episode_length=episode_length).items()
                         if v is not None})
-        config = config.replace(**given, **_parse_config(cfg), env_options=tuple(sorted(options.items())))
+        config = config.replace(**{**given, **_parse_config(cfg)}, env_options=tuple(sorted(options.items())))
         overrides = _parse_overrides(hp)
         hparams = [replace_hparams(h, overrides) for h in hparams]
         _, summary = run_train(config, hparams, seeds or saved_seeds, out_dir=resume, progress=progress,
