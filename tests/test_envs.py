@@ -46,7 +46,7 @@ def rollout(name: str):
 # Continuous-control tasks; MinAtar's discrete games have their own tests (tests/test_minatar.py).
 DISCRETE = {"breakout", "asterix", "freeway", "space-invaders"}
 # The Meta-World tasks are listed everywhere but built only where the metaworld package (their XMLs) is installed:
-# the conformance tests below cover them there and skip them elsewhere (CI does not install it).
+# the conformance tests below cover them there (CI installs it: .ci/run) and skip them elsewhere.
 METAWORLD = {n for n in envs.names() if n.startswith("metaworld-")}
 HAVE_METAWORLD = importlib.util.find_spec("metaworld") is not None
 NAMES = [pytest.param(n, marks=pytest.mark.skipif(not HAVE_METAWORLD, reason="metaworld is not installed"))

@@ -1,7 +1,8 @@
 """The Meta-World tasks on MJX (envs/metaworld_port.py). Building one needs the metaworld package for its XMLs
-(``pip install --no-deps metaworld==3.1.1``): those tests are skipped where it is not installed (the CI machine).
-The registry listing and the ImportError are checked everywhere. On a CPU run them with
-``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` (about 100x faster for this model)."""
+(``pip install --no-deps metaworld==3.1.1``, as the README's test command and ``.ci/run`` do): those tests are
+skipped where it is not installed. The registry listing and the ImportError are checked everywhere. Each task
+costs minutes on a CPU, most of it building the env (its hand-reset simulation) and compiling; the steps
+themselves run about 100x faster with ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``."""
 import importlib.util
 
 import jax
