@@ -25,6 +25,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from jerl import presets  # noqa: E402
 from jerl.algorithm import ERL  # noqa: E402
+from jerl.learners import PopulationSignals  # noqa: E402
 from jerl.replay import replay_add, replay_init  # noqa: E402
 from jerl.train import stack_hparams  # noqa: E402
 from benchmarks.aot import compiled, scan_loop, until_frames  # noqa: E402
@@ -85,7 +86,8 @@ def td3_updates(env_name, algo, seeds_list, n_updates, config_overrides):
             heads = None
             if erl.config.use_pevfa:
                 heads = jnp.stack([erl.arch.head(s.learner.actor)] * (config.pop_size + 1))
-            learner, _ = erl.learner.train(s.learner, s.buffer, key, n_updates, erl.rl_hparams(s.hp), heads, True)
+            signals = PopulationSignals(heads=heads, ea_active=True)
+            learner, _ = erl.learner.train(s.learner, s.buffer, key, n_updates, erl.rl_hparams(s.hp), signals)
             return learner.critic
         f = jax.jit(jax.vmap(train_n))
         jax.block_until_ready(f(states, keys))

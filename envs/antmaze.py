@@ -33,8 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.base import Env, EnvSpec
-from envs.classic import check_episode_length
-from envs.locomotion import check_backend
+from envs.options import check_backend, check_episode_length
 from envs.maze import parse_layout
 from envs.registry import register
 

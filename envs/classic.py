@@ -1,20 +1,12 @@
 """Small pure-JAX tasks: they compile in well under a second, so algorithm tests can run them on a CPU."""
 from __future__ import annotations
 
-import numbers
-
 import jax
 import jax.numpy as jnp
 
 from envs.base import Env, EnvSpec
+from envs.options import check_episode_length
 from envs.registry import register
-
-
-def check_episode_length(episode_length) -> int:
-    # Checked here, not in EnvSpec, so a bad config fails with the option's name before anything heavy loads.
-    if isinstance(episode_length, bool) or not isinstance(episode_length, numbers.Integral) or episode_length < 1:
-        raise ValueError(f"episode_length must be an integer >= 1, got {episode_length!r}")
-    return int(episode_length)
 
 
 def angle_normalize(x):

@@ -8,17 +8,10 @@ import jax
 import jax.numpy as jnp
 
 from envs.base import Env, EnvSpec
-from envs.classic import check_episode_length
+from envs.options import check_backend, check_episode_length
 from envs.registry import register
 
 BRAX_TASKS = ("ant", "humanoid", "walker2d", "hopper", "halfcheetah")
-BACKENDS = ("mjx", "positional", "generalized", "spring")
-
-
-def check_backend(backend: str, allowed=BACKENDS) -> str:
-    if backend not in allowed:
-        raise ValueError(f"backend must be one of {', '.join(allowed)}, got {backend!r}")
-    return backend
 
 
 def _float32_metrics(metrics: dict) -> dict:

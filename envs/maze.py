@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.base import Env, EnvSpec
-from envs.classic import check_episode_length
+from envs.options import check_episode_length
 from envs.registry import register
 
 # --- D4RL maze2d constants (MJCF of d4rl/pointmaze/maze_model.py) ------------------------------------------------

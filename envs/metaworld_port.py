@@ -46,7 +46,7 @@ import numpy as np
 from flax import struct
 
 from envs.base import Env, EnvSpec
-from envs.classic import check_episode_length
+from envs.options import check_episode_length
 from envs.registry import register
 
 FRAME_SKIP = 5

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from envs.base import Env, EnvSpec
-from envs.classic import check_episode_length
+from envs.options import check_episode_length
 from envs.registry import register
 
 STICKY_PROB = 0.1                       # minatar.Environment(sticky_action_prob=0.1)

@@ -14,8 +14,7 @@ import mujoco
 from mujoco import mjx
 
 from envs.base import Env, EnvSpec
-from envs.classic import check_episode_length
-from envs.locomotion import check_backend
+from envs.options import check_backend, check_episode_length
 
 XML = Path(__file__).parent / "assets" / "swimmer.xml"
 FRAME_SKIP = 4

@@ -30,15 +30,16 @@ import envs
 from jerl import population
 from jerl.architectures import make_architecture
 from jerl.config import Config, HParams, validate
+from jerl.ea import make_ea
 from jerl.ea.cem import SepCEM
-from jerl.ea.ga import GA, BehaviourGA, layout_from_tree
-from jerl.ea.pdga import PDContext, PDGA
-from jerl.learners import make_learner
+from jerl.ea.pdga import PDContext
+from jerl.learners import PopulationSignals, make_learner
+from jerl.mechanisms.diagnostics import surrogate_quality
 from jerl.mechanisms.influence import genetic_soft_update
 from jerl.mechanisms.injection import place_rl
-from jerl.mechanisms.diagnostics import surrogate_quality
-from jerl.mechanisms.surrogate import buffer_fitness, generation_control, hstep_bootstrap, top_k_mask
-from jerl.replay import ReplayState, replay_add, replay_init, replay_sample
+from jerl.mechanisms.interaction import make_interaction
+from jerl.mechanisms.surrogate import Surrogate, generation_control, individual_control, top_k_mask
+from jerl.replay import ReplayState, replay_add, replay_init
 from jerl.rollout import rollout
 
 
@@ -127,25 +128,13 @@ class ERL:
         # Goal-reaching tasks report these in ``info``; their tests then log success rates and final distances.
         self.goal_info = {k for k in ("success", "distance")
                           if k in jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).info}
-        # The EA: init / ask / tell over flat genomes. CEM samples afresh every generation; the GAs keep a
-        # population (their elites first, the last slot never an elite: where the RL actor is injected).
-        self.ea = None
-        if config.ea == "cem":
-            self.ea = SepCEM(self.genome_size, self.n_pop, antithetic=config.antithetic)
-        elif config.ea == "ga":
-            self.ea = GA(self.genome_size, self.n_pop, layout=layout_from_tree(template))
-        elif config.ea == "pdga":
-            self.ea = PDGA(self.genome_size, self.n_pop, layout=layout_from_tree(template))
-        elif config.ea == "bga":
-            if self.arch.name != "shared":
-                raise ValueError("config.ea = 'bga' is not allowed with architecture='private': the behaviour-"
-                                 "level GA recombines the action columns of linear heads (architecture='shared')")
-            self.ea = BehaviourGA(self.arch.hidden[-1], spec.action_size, self.n_pop)
+        # The EA: init / ask / tell over flat genomes (None without population).
+        self.ea = make_ea(config, template, self.arch)
+        # The surrogate (source, form, usage) and the interaction mode, each supplying its part of the step.
+        self.surrogate = Surrogate.from_config(config)
+        self.mode = make_interaction(config, self.learner, self.unravel)
         # Individual Control asks twice the population from the same distribution, then keeps the best half.
-        self.cem_wide = (SepCEM(self.genome_size, 2 * self.n_pop)
-                         if self.cem is not None and config.surrogate_usage == "individual" else None)
-        # The surrogate as (source, form): ("critic" | "pevfa", "hstep" | "buffer"); "none" has no form.
-        self.surrogate_source, _, self.surrogate_form = config.surrogate.partition("_")
+        self.cem_wide = SepCEM(self.genome_size, 2 * self.n_pop) if self.surrogate.per_individual else None
         self.visit_grid = None
         if config.visit_bins:
             if not hasattr(self.env, "position"):
@@ -190,12 +179,12 @@ class ERL:
                              store_as={"obs": narrow, "next_obs": narrow} if narrow else None)
         if self.cem is not None:
             mean, _ = population.flatten(self.arch.init_genome(k_mean))   # a randomly initialised genome
-            ea = self.cem.init(mean, hp.cem)
+            ea = self.cem.init(None, mean, hp.cem)
         elif self.ea is not None:                                         # N randomly initialised genomes
             k_pop, k_ga = jax.random.split(k_mean)
             pop = jax.vmap(lambda k: population.flatten(self.arch.init_genome(k))[0])(
                 jax.random.split(k_pop, self.n_pop))
-            ea = self.ea.init(k_ga, pop, hp.ga)
+            ea = self.ea.init(k_ga, pop, getattr(hp, self.ea.params_group))
         else:
             ea = ()
         zero = jnp.zeros((), jnp.int32)
@@ -234,33 +223,29 @@ class ERL:
         if not N:
             return g.replace(samples=jnp.zeros((0, self.genome_size)), use_surrogate=jnp.bool_(False), pop_limit=0,
                              check=jnp.bool_(False), ea_state=s.ea)
-        ea_state = s.ea
-        if cfg.interaction == "rl_master":     # RL-Master (Supe-RL): the EA searches around the RL actor
-            ea_state = self.ea.recentre(s.ea, g.rl_flat)
-        if cfg.surrogate_usage == "individual":
-            candidates = self.cem_wide.ask(k_ask, ea_state)
-            pre = self._surrogate(s, jax.vmap(self.unravel)(candidates), None, self.surrogate_source, "buffer",
-                                  self.rl_hparams(hp), k_coin)
-            samples = candidates[jnp.argsort(-pre, stable=True)[:N]]
+        sur, ea_params = self.surrogate, getattr(hp, self.ea.params_group)
+        ea_state = self.mode.centre(self.ea, s.ea, g.rl_flat)   # RL-Master: the EA searches around the RL actor
+        if sur.per_individual:
+            value = sur.value_fn(self.learner, self.arch, s.learner)
+            score = lambda flat: sur.fitness(value, jax.vmap(self.unravel)(flat), self.rl_hparams(hp).gamma,
+                                             buffer=s.buffer, key=k_coin, form="buffer")
+            samples = individual_control(k_ask, self.cem_wide, ea_state, score, N)
         else:
-            samples = self.ea.ask(k_ask, ea_state)
+            samples = self.ea.ask(k_ask, ea_state, ea_params)
         samples = place_rl(samples, g.rl_flat, s.rl_slot)
-        use_surrogate = (generation_control(k_coin, hp.theta)
-                         if cfg.surrogate != "none" and cfg.surrogate_usage == "generation" else jnp.bool_(False))
+        use_surrogate = generation_control(k_coin, hp.theta) if sur.per_generation else jnp.bool_(False)
         use_surrogate = jnp.logical_and(use_surrogate, jnp.logical_not(g.warm))
-        # H steps for an H-step surrogate; none at all for a Buffer one (it reads stored states only)
-        pop_limit = jnp.where(g.warm, 0, jnp.where(use_surrogate, cfg.horizon if self.surrogate_form == "hstep"
-                                                   else 0, T))
+        pop_limit = jnp.where(g.warm, 0, jnp.where(use_surrogate, sur.play_steps(T), T))
         check = use_surrogate & (s.generation % max(cfg.surrogate_check_every, 1) == 0)
         return g.replace(samples=samples, use_surrogate=use_surrogate, pop_limit=pop_limit, check=check,
                          ea_state=ea_state)
 
     def _improve_before_play(self, s: State, g: "Generation", k_train, active) -> "Generation":
-        """1b. EA-Master (CEM-RL): the first n_grad individuals take gradient steps from the shared critic before
-        they play (as many as the frames of the previous generation), and return to the population."""
-        if self.config.interaction != "ea_master":
-            return g
-        learner, samples, losses = self._improve(s, g.samples, k_train, active)
+        """1b. The interaction mode's work before the rollout: in EA-Master (CEM-RL) the first n_grad individuals
+        take gradient steps from the shared critic (as many as the frames of the previous generation) and return
+        to the population; the other modes do nothing here."""
+        learner, samples, losses = self.mode.before_play(s.learner, g.samples, s.buffer, k_train, s.last_frames,
+                                                         active, self.rl_hparams(s.hp))
         return g.replace(learner=learner, samples=samples, master_losses=losses)
 
     def _play(self, s: State, g: "Generation", k_roll, active) -> "Generation":
@@ -299,9 +284,10 @@ class ERL:
             return g.replace(fitness=jnp.zeros((N,)))
         pop_genomes = jax.vmap(self.unravel)(g.samples)
         fitness, quality = g.traj.returns[:N], {}
-        if cfg.surrogate != "none" and cfg.surrogate_usage == "generation":
-            surrogate = self._surrogate(s, pop_genomes, g.traj, self.surrogate_source, self.surrogate_form,
-                                        self.rl_hparams(s.hp), k_states)
+        if self.surrogate.per_generation:
+            value = self.surrogate.value_fn(self.learner, self.arch, s.learner)
+            surrogate = self.surrogate.fitness(value, pop_genomes, self.rl_hparams(s.hp).gamma, traj=g.traj,
+                                               buffer=s.buffer, key=k_states)
             fitness = jnp.where(g.use_surrogate, surrogate, fitness)
             if cfg.surrogate_check_every:
                 true = g.traj.returns[-N:]
@@ -327,7 +313,8 @@ class ERL:
             return g.replace(ea=s.ea, elite=jnp.int32(-1), rl_is_elite=jnp.bool_(False))
         # PD-GA's operators read the critic and what each individual played; the other EAs need no context.
         context = self._pd_context(s.learner, g.traj) if self.ea.uses_context else None
-        ea = self.ea.tell(g.samples, g.fitness, g.ea_state, getattr(hp, self.ea.params_group), context)
+        k_tell = jax.random.fold_in(s.key, 1)    # unused by today's EAs (CEM is deterministic, a GA keeps its own)
+        ea = self.ea.tell(k_tell, g.samples, g.fitness, g.ea_state, getattr(hp, self.ea.params_group), context)
         elite = jnp.argmax(g.fitness).astype(jnp.int32)
         return g.replace(ea=ea, elite=elite, rl_is_elite=elite == s.rl_slot,
                          elite_genome=jax.tree.map(lambda x: x[elite], g.pop_genomes))
@@ -352,7 +339,7 @@ class ERL:
         cfg, N = self.config, self.n_pop
         can_train = (g.buffer.size >= cfg.learning_starts) & (g.rl_frames >= cfg.warmup_frames)
         n_updates = jnp.where(can_train & active, g.new_frames, 0)
-        if cfg.interaction == "ea_master":
+        if not self.mode.learns_after_play:          # EA-Master: the critic learnt in the gradient phase
             losses = dict(g.master_losses)
             return g.replace(n_updates=losses.pop("n_updates"), losses=losses)
         heads = None
@@ -360,8 +347,8 @@ class ERL:
             heads = jnp.concatenate([jax.vmap(self.arch.head)(g.pop_genomes), self.arch.head(g.learner.actor)[None]])
         # Elite Policy Guide: the actor also imitates this generation's elite (unless that is the RL copy).
         guide = dict(guide=g.elite_genome, guide_on=g.guide_on) if cfg.policy_guide else {}
-        learner, losses = self.learner.train(g.learner, g.buffer, k_train, n_updates, self.rl_hparams(s.hp), heads,
-                                             ea_active=s.generation > 0, **guide)
+        signals = PopulationSignals(heads=heads, ea_active=s.generation > 0, **guide)
+        learner, losses = self.learner.train(g.learner, g.buffer, k_train, n_updates, self.rl_hparams(s.hp), signals)
         return g.replace(learner=learner, n_updates=n_updates, losses=losses)
 
     def _inject(self, s: State, g: "Generation") -> "Generation":
@@ -372,7 +359,7 @@ class ERL:
         if not N:
             return g.replace(rl_slot=s.rl_slot)
         inject = (cfg.inject_every > 0) & (s.generation % max(cfg.inject_every, 1) == 0)
-        rl_slot = jnp.int32(0) if cfg.interaction == "rl_master" else self.ea.rl_slot(g.fitness, inject)
+        rl_slot = self.mode.rl_slot(self.ea, g.fitness, inject)
         return g.replace(rl_slot=rl_slot)
 
     def _next_state(self, s: State, g: "Generation", key) -> State:
@@ -408,28 +395,7 @@ class ERL:
     def _own_policy(self, s: State) -> jax.Array:
         """The flat genome of the policy the algorithm reports beside its champion: the RL actor, or in EA-Master
         mode (no RL actor) the CEM mean, as CEM-RL reports."""
-        if self.config.interaction == "ea_master":
-            return s.ea.mean
-        return population.flatten(s.learner.actor)[0]
-
-    def _improve(self, s: State, samples, key, active):
-        """EA-Master's gradient phase: individuals 0..n_grad-1 in turn, each with ``last_frames // n_grad``
-        critic iterations and ``last_frames`` actor iterations (CEM-RL's counts), once the buffer holds
-        ``learning_starts`` rows. Returns the learner (its critic trained), the samples and the mean losses."""
-        G, rl_hp = self.config.n_grad, self.rl_hparams(s.hp)
-        train = (s.buffer.size >= self.config.learning_starts) & active
-        actor_steps = jnp.where(train, s.last_frames, 0)
-        critic_steps = actor_steps // G
-
-        def one(learner, xs):
-            flat, k = xs
-            learner, genome, m = self.learner.improve(learner, self.unravel(flat), s.buffer, k, critic_steps,
-                                                      actor_steps, rl_hp)
-            return learner, (population.flatten(genome)[0], m)
-
-        learner, (better, m) = jax.lax.scan(one, s.learner, (samples[:G], jax.random.split(key, G)))
-        losses = {k: v.mean() for k, v in m.items()}
-        return learner, samples.at[:G].set(better), {**losses, "n_updates": G * (critic_steps + actor_steps)}
+        return self.mode.own_policy(s.ea, population.flatten(s.learner.actor)[0])
 
     def _pd_context(self, learner, traj) -> PDContext:
         N = self.n_pop
@@ -437,25 +403,6 @@ class ERL:
                          q=lambda obs, a: self.learner.q_value(learner, obs, a),
                          states=jnp.swapaxes(traj.obs[:, :N], 0, 1).astype(jnp.float32),
                          valid=traj.valid[:, :N].T)
-
-    def _surrogate(self, s: State, pop_genomes, traj, source, form, rl_hp, key):
-        """The population's surrogate fitness: ``source`` critic | pevfa, ``form`` hstep | buffer."""
-        act = self.arch.act
-        shared = s.learner.shared
-
-        def value(genome, obs):
-            a = act(shared, genome, obs)
-            if source == "pevfa":
-                return self.learner.pevfa_value(s.learner, obs, a, self.arch.head(genome))
-            return self.learner.q_value(s.learner, obs, a)
-
-        N = self.n_pop
-        if form == "hstep":
-            s_h = traj.final_obs[:N]
-            q_h = jax.vmap(lambda g, o: value(g, o[None])[0])(pop_genomes, s_h)
-            return hstep_bootstrap(traj.discounted[:N], q_h, traj.ended[:N], rl_hp.gamma, self.config.horizon)
-        states = replay_sample(s.buffer, key, self.config.surrogate_states)["obs"]
-        return buffer_fitness(value, pop_genomes, states)
 
     def _count_visits(self, visits, traj):
         """Add the stored steps of the population and the RL explorers to their visitation histograms."""

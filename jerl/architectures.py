@@ -40,8 +40,13 @@ class _Architecture:
             return jnp.argmax(logits, axis=-1).astype(jnp.int32)
         return jnp.tanh(logits)
 
+    def outputs(self, shared, genome, obs):
+        """The head's outputs before the policy reads them: Q-values (one per action) for a discrete policy,
+        pre-tanh actions for a continuous one."""
+        return apply_head(self.head(genome), self.genome_features(shared, genome, obs))
+
     def act(self, shared, genome, obs):
-        return self._output(apply_head(self.head(genome), self.genome_features(shared, genome, obs)))
+        return self._output(self.outputs(shared, genome, obs))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,8 +100,8 @@ ARCHITECTURES = {"shared": Shared, "private": Private}
 
 
 def make_architecture(name: str, obs_size: int, action_size: int, hidden: Sequence[int], obs_shape: tuple = (),
-                      discrete: bool = False):
+                      discrete: bool = False, channels: int = 16):
     if name not in ARCHITECTURES:
         raise ValueError(f"architecture must be one of {sorted(ARCHITECTURES)}, got {name!r}")
     image = tuple(obs_shape) if len(obs_shape) == 3 else ()
-    return ARCHITECTURES[name](obs_size, action_size, tuple(hidden), image, discrete)
+    return ARCHITECTURES[name](obs_size, action_size, tuple(hidden), image, discrete, channels)

@@ -64,55 +64,57 @@ def train(
         visit_bins: count where the agents went (tasks with a position, e.g. the mazes), this many bins per unit
             length; the counts are in the final checkpoint (state.visits) and in OUT/visits.npy.
     """
-    from jerl import presets
-    from jerl.config import replace_hparams
-    from jerl.train import load_run, train as run_train
+    from jerl.train import train as run_train
 
     if seeds is not None and not seeds:
         raise SystemExit("--seeds needs at least one seed (without the flag: seed 0)")
+    # Every flag that shapes the run goes into the config, so that a resume compares it with the saved one (and
+    # refuses a change) rather than ignoring it.
+    run_flags = {k: v for k, v in dict(frames=frames, pop_size=pop_size, num_envs=num_envs,
+                                       gens_per_chunk=gens_per_chunk, visit_bins=visit_bins).items() if v is not None}
+    env_flags = {k: v for k, v in dict(backend=backend, episode_length=episode_length).items() if v is not None}
     if resume is not None:
         if out is not None and os.path.abspath(out) != os.path.abspath(resume):
             raise SystemExit(f"--out {out} with --resume {resume}: a resumed run goes on in its own folder; copy "
                              "the folder first to continue it elsewhere")
-        config, hparams, saved_seeds = load_run(resume)
-        # Every flag that shapes the run goes into the config, so that a resume compares it with the saved one
-        # (and refuses a change) rather than ignoring it.
-        given = {k: v for k, v in dict(env=env, algo=algo, frames=frames, pop_size=pop_size, num_envs=num_envs,
-                                       gens_per_chunk=gens_per_chunk, visit_bins=visit_bins).items()
-                 if v is not None}
-        options = dict(config.env_options)
-        options.update({k: v for k, v in dict(backend=backend, episode_length=episode_length).items()
-                        if v is not None})
-        config = config.replace(**{**given, **_parse_config(cfg)}, env_options=tuple(sorted(options.items())))
-        overrides = _parse_overrides(hp)
-        hparams = [replace_hparams(h, overrides) for h in hparams]
-        _, summary = run_train(config, hparams, seeds or saved_seeds, out_dir=resume, progress=progress,
-                               checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints, resume=True,
-                               devices=devices, max_wall_s=max_wall_s)
-        _print_summary(summary, resume)
-        return summary
-
-    env = env or "pendulum"
-    algo = algo or "evorainbow"
-    env_options = {}
-    if backend is not None:
-        env_options["backend"] = backend
-    if episode_length is not None:
-        env_options["episode_length"] = episode_length
-    overrides = {k: v for k, v in dict(frames=frames, pop_size=pop_size, num_envs=num_envs,
-                                       gens_per_chunk=gens_per_chunk, visit_bins=visit_bins).items()
-                 if v is not None}
-    if env_options:
-        overrides["env_options"] = tuple(sorted(env_options.items()))
-    overrides.update(_parse_config(cfg))
-    config, hparams = presets.make(algo, env, **overrides)
-    hparams = replace_hparams(hparams, _parse_overrides(hp))
-    out = out or os.path.join("runs", f"{algo}-{env}-{time.strftime('%Y%m%d-%H%M%S')}")
-    _, summary = run_train(config, hparams, seeds or (0,), out_dir=out, progress=progress,
-                           checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints, devices=devices,
+        config, hparams, saved_seeds = _resumed_run(resume, dict(run_flags, env=env, algo=algo), env_flags, cfg, hp)
+        out, seeds = resume, seeds or saved_seeds
+    else:
+        env, algo = env or "pendulum", algo or "evorainbow"
+        config, hparams = _new_run(env, algo, run_flags, env_flags, cfg, hp)
+        out, seeds = out or os.path.join("runs", f"{algo}-{env}-{time.strftime('%Y%m%d-%H%M%S')}"), seeds or (0,)
+    _, summary = run_train(config, hparams, seeds, out_dir=out, progress=progress, checkpoint_every=checkpoint_every,
+                           keep_checkpoints=keep_checkpoints, resume=resume is not None, devices=devices,
                            max_wall_s=max_wall_s)
     _print_summary(summary, out)
     return summary
+
+
+def _new_run(env: str, algo: str, run_flags: dict, env_flags: dict, cfg, hp):
+    """The preset ALGO on ENV with the flags, --cfg and --hp applied: (config, hparams)."""
+    from jerl import presets
+    from jerl.config import replace_hparams
+
+    overrides = dict(run_flags)
+    if env_flags:
+        overrides["env_options"] = tuple(sorted(env_flags.items()))
+    overrides.update(_parse_config(cfg))
+    config, hparams = presets.make(algo, env, **overrides)
+    return config, replace_hparams(hparams, _parse_overrides(hp))
+
+
+def _resumed_run(folder: str, run_flags: dict, env_flags: dict, cfg, hp):
+    """The saved run of FOLDER with the flags given now written over it, so that ``train`` refuses any that
+    changes it: (config, hparams per seed, saved seeds)."""
+    from jerl.config import replace_hparams
+    from jerl.train import load_run
+
+    config, hparams, saved_seeds = load_run(folder)
+    given = {k: v for k, v in run_flags.items() if v is not None}
+    options = {**dict(config.env_options), **env_flags}
+    config = config.replace(**{**given, **_parse_config(cfg)}, env_options=tuple(sorted(options.items())))
+    overrides = _parse_overrides(hp)
+    return config, [replace_hparams(h, overrides) for h in hparams], saved_seeds
 
 
 def _print_summary(summary: dict, out: str) -> None:

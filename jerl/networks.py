@@ -72,7 +72,13 @@ class Conv(nn.Module):
 
 
 class ConvTorso(nn.Module):
-    """obs [..., H, W, C] -> features [..., hidden]: conv -> ReLU -> flatten -> linear -> ReLU."""
+    """obs [..., H, W, C] -> features [..., hidden]: conv -> ReLU -> flatten -> linear -> ReLU.
+
+    MinAtar's reference Q-network (Young & Tian 2019, ``examples/dqn.py``) is conv(16 filters, 3x3, stride 1, no
+    padding) -> ReLU -> linear(128) -> ReLU -> linear(A): this torso is everything up to the 128 ReLU units (the
+    shared representation of the discrete EvoRainbow), and the last linear layer is a head ``[F + 1, A]``
+    (``init_head`` / ``apply_head``), the genome it evolves. Layers use PyTorch's default initialisation, as the
+    reference does."""
     channels: int = 16
     hidden: int = 128
 

@@ -245,7 +245,7 @@ def test_injection_slot_and_cem_sees_rl_copy(point, point_run):
         # the population that was played: its elite is the champion, and CEM's update was computed from it
         # (the ask is recomputed outside the step's program, so it may differ from it in the last bit)
         np.testing.assert_allclose(np.asarray(s1.champion), played[int(m["elite"])], rtol=1e-6, atol=1e-8)
-        told = algo.cem.tell(jnp.asarray(played), jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
+        told = algo.cem.tell(None, jnp.asarray(played), jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
         np.testing.assert_allclose(told.mean, s1.ea.mean, rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(told.var, s1.ea.var, rtol=1e-6, atol=1e-9)
         if g == 0:
@@ -263,7 +263,7 @@ def test_injection_slot_and_cem_sees_rl_copy(point, point_run):
         parents = np.argsort(-np.asarray(m["fitness"]), kind="stable")[: algo.cem.parents]
         if slot in parents:
             rl_parent_gens += 1
-            raw_told = algo.cem.tell(jnp.asarray(raw), jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
+            raw_told = algo.cem.tell(None, jnp.asarray(raw), jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
             assert not np.allclose(raw_told.mean, s1.ea.mean, rtol=1e-6, atol=1e-7)
     assert rl_parent_gens > 0 and rl_elite_gens > 0
 
@@ -655,7 +655,7 @@ def test_individual_control_keeps_the_surrogates_best_half_for_the_real_evaluati
     expected = candidates[np.argsort(-np.asarray(q), kind="stable")[:5]]
     expected = place_rl(expected, population.flatten(s.learner.actor)[0], s.rl_slot)
     nxt, m = compiled.step(s)
-    want = algo.cem.tell(expected, jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
+    want = algo.cem.tell(None, expected, jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
     np.testing.assert_allclose(np.asarray(nxt.ea.mean), np.asarray(want.mean), rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(np.asarray(nxt.ea.var), np.asarray(want.var), rtol=1e-4, atol=1e-9)
     with pytest.raises(ValueError, match="surrogate_usage"):
@@ -747,7 +747,7 @@ def test_ea_master_improves_the_first_n_grad_samples_before_they_play():
         better.append(population.flatten(genome)[0])
     played = raw.at[:G].set(jnp.stack(better))
     assert float(jnp.abs(played[:G] - raw[:G]).max()) > 1e-3
-    leaves_close(s2.ea, algo.cem.tell(played, jnp.asarray(m2["fitness"]), s1.ea, hp.cem), tol=1e-4)
+    leaves_close(s2.ea, algo.cem.tell(None, played, jnp.asarray(m2["fitness"]), s1.ea, hp.cem), tol=1e-4)
     leaves_close(s2.learner.critic, learner.critic, tol=1e-4)
     assert int(m2["n_updates"]) == G * (frames // G + frames)
     assert np.isfinite(float(m2["rl_test_return"]))           # the CEM mean's test
@@ -779,7 +779,7 @@ def test_rl_master_samples_around_the_rl_actor_which_holds_the_first_slot():
             _, k_ask, _, _, _, _ = jax.random.split(s.key, 6)
             recentred = s.ea.replace(mean=rl_flat)
             played = algo.cem.ask(k_ask, recentred).at[0].set(rl_flat)
-            leaves_close(s_next.ea, algo.cem.tell(played, jnp.asarray(m["fitness"]), recentred, hp.cem), tol=1e-5)
+            leaves_close(s_next.ea, algo.cem.tell(None, played, jnp.asarray(m["fitness"]), recentred, hp.cem), tol=1e-5)
             assert bool(m["soft_update"]) == (int(m["elite"]) != 0)
             soft_seen += bool(m["soft_update"])
             checked += 1

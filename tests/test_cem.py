@@ -33,12 +33,12 @@ def test_tell_matches_numpy_reference_over_generations(pop_size, parents):
     params = CEMParams(sigma_init=0.05, damp_init=0.02, damp_limit=1e-4, damp_decay=0.8)
     mean0 = rng.normal(size=n).astype(np.float32)
     ref = NumpySepCEM(mean0, cem.parents, 0.05, 0.02, 1e-4, 0.8)
-    state = cem.init(jnp.asarray(mean0), params)
+    state = cem.init(None, jnp.asarray(mean0), params)
     tell = jax.jit(cem.tell)
     for gen in range(1, 6):
         samples = (ref.mu + rng.normal(size=(pop_size, n)) * np.sqrt(ref.cov)).astype(np.float32)
         fitness = rng.normal(size=pop_size).astype(np.float32)
-        state = tell(jnp.asarray(samples), jnp.asarray(fitness), state, params)
+        state = tell(None, jnp.asarray(samples), jnp.asarray(fitness), state, params)
         ref.tell(samples.astype(np.float64), fitness)
         np.testing.assert_allclose(state.mean, ref.mu, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(state.var, ref.cov, rtol=1e-5, atol=1e-8)
@@ -53,12 +53,12 @@ def test_init_and_defaults():
     assert cem.parents == 3
     p = cem.default_params()
     assert (p.sigma_init, p.damp_init, p.damp_limit, p.damp_decay) == (1e-3, 1e-3, 1e-5, 0.95)
-    s = cem.init(jnp.arange(4.0), p)
+    s = cem.init(None, jnp.arange(4.0), p)
     np.testing.assert_allclose(s.var, np.full(4, 1e-3))
     np.testing.assert_allclose(s.damp, 1e-3)
     assert s.generation.dtype == jnp.int32 and int(s.generation) == 0
     with pytest.raises(ValueError, match="mean"):
-        cem.init(jnp.zeros(5), p)
+        cem.init(None, jnp.zeros(5), p)
 
 
 def test_weights_for_two_parents():
@@ -83,7 +83,7 @@ def test_ask_statistics():
     rng = np.random.default_rng(0)
     mean = rng.normal(size=n).astype(np.float32)
     var = rng.uniform(0.1, 2.0, size=n).astype(np.float32)
-    state = cem.init(jnp.asarray(mean), cem.default_params()).replace(var=jnp.asarray(var))
+    state = cem.init(None, jnp.asarray(mean), cem.default_params()).replace(var=jnp.asarray(var))
     x = np.asarray(cem.ask(jax.random.key(0), state))
     assert x.shape == (pop, n)
     np.testing.assert_allclose(x.mean(0), mean, atol=4 * np.sqrt(var / pop).max())
@@ -97,7 +97,7 @@ def test_antithetic_ask_mirrors_pairs_with_the_right_spread():
     cem = SepCEM(n, pop, antithetic=True)
     mean = np.array([1.0, -2.0, 0.5, 0.0], np.float32)
     var = np.array([0.5, 1.0, 2.0, 0.1], np.float32)
-    state = cem.init(jnp.asarray(mean), cem.default_params()).replace(var=jnp.asarray(var))
+    state = cem.init(None, jnp.asarray(mean), cem.default_params()).replace(var=jnp.asarray(var))
     x = np.asarray(cem.ask(jax.random.key(1), state))
     np.testing.assert_allclose(x[: pop // 2] - mean, -(x[pop // 2:] - mean), atol=1e-5)
     np.testing.assert_allclose(x[: pop // 2].var(0), var, rtol=0.05)
@@ -108,11 +108,11 @@ def test_ties_keep_index_order():
     cem = SepCEM(2, 5, parents=2)
     samples = jnp.arange(10.0).reshape(5, 2)
     p = cem.default_params()
-    s = cem.tell(samples, jnp.array([1.0, 3.0, 3.0, 0.0, 3.0]), cem.init(jnp.zeros(2), p), p)
+    s = cem.tell(None, samples, jnp.array([1.0, 3.0, 3.0, 0.0, 3.0]), cem.init(None, jnp.zeros(2), p), p)
     w = cem.weights
     np.testing.assert_allclose(s.mean, w[0] * samples[1] + w[1] * samples[2], rtol=1e-6)
     # The tie straddles the parent cut: index 1 wins over index 3.
-    s = cem.tell(samples, jnp.array([5.0, 2.0, 0.0, 2.0, 1.0]), cem.init(jnp.zeros(2), p), p)
+    s = cem.tell(None, samples, jnp.array([5.0, 2.0, 0.0, 2.0, 1.0]), cem.init(None, jnp.zeros(2), p), p)
     np.testing.assert_allclose(s.mean, w[0] * samples[0] + w[1] * samples[1], rtol=1e-6)
 
 
@@ -126,10 +126,10 @@ def test_vmap_over_params_matches_per_item_and_compiles_once():
 
     def run(key, params):
         traces.append(1)
-        state = cem.init(jnp.ones(n), params)
+        state = cem.init(None, jnp.ones(n), params)
         for k in jax.random.split(key, 3):
             x = cem.ask(k, state)
-            state = cem.tell(x, -jnp.sum(x**2, axis=1), state, params)
+            state = cem.tell(None, x, -jnp.sum(x**2, axis=1), state, params)
         return state
 
     keys = jax.random.split(jax.random.key(1), 3)

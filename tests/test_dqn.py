@@ -14,12 +14,20 @@ import numpy as np
 import pytest
 
 from envs.base import Env, EnvSpec
+from jerl.architectures import make_architecture
 from jerl.learners.dqn import DQN, DQNParams, DQNState, epsilon, losses, updates_for_frames
 from jerl.replay import replay_add, replay_init
 from jerl.rollout import rollout
 
 
 # ---- independent references ----------------------------------------------------------------------------------
+
+
+def make_dqn(obs_shape, n_actions, channels=16, hidden=128, batch_size=32, private=False):
+    """DQN over the architecture jerl's step would build for these observations and actions."""
+    arch = make_architecture("private" if private else "shared", int(np.prod(obs_shape)), n_actions, (hidden,),
+                             obs_shape, discrete=True, channels=channels)
+    return DQN(arch, batch_size)
 
 def torso_np(shared, obs, xp=np):
     """Valid 3x3 cross-correlation (PyTorch's Conv2d) -> ReLU -> flatten (h, w, f) -> linear -> ReLU."""
@@ -54,7 +62,7 @@ def np64(tree):
 def tiny_params():
     """A DQN with obs (4, 3, 1) (a 2x1 conv output), 2 filters, 3 hidden units and 2 actions, with fixed,
     hand-chosen parameters."""
-    dqn = DQN((4, 3, 1), 2, channels=2, hidden=3, batch_size=3)
+    dqn = make_dqn((4, 3, 1), 2, channels=2, hidden=3, batch_size=3)
     kernel = np.zeros((3, 3, 1, 2), np.float32)
     kernel[:, :, 0, 0] = [[0.5, 0.0, -0.5], [1.0, 0.0, 0.0], [0.0, 0.25, 0.0]]
     kernel[:, :, 0, 1] = [[0.0, 1.0, 0.0], [-1.0, 0.5, 0.0], [0.0, 0.0, 1.0]]
@@ -164,7 +172,7 @@ def test_greedy_policy_is_the_argmax_of_the_head():
 
 
 def test_explore_is_epsilon_greedy():
-    dqn = DQN((3, 3, 1), 4, channels=2, hidden=4)
+    dqn = make_dqn((3, 3, 1), 4, channels=2, hidden=4)
     state = dqn.init(jax.random.PRNGKey(0))
     obs = jnp.zeros((20000, 3, 3, 1))
     greedy = int(dqn.act(state, obs[0]))
@@ -202,7 +210,7 @@ def test_bad_static_settings_are_named():
                          (dict(hidden=1.5), "hidden"), (dict(batch_size=0), "batch_size")]:
         args = dict(obs_shape=(10, 10, 4), n_actions=3) | kwargs
         with pytest.raises(ValueError, match=name):
-            DQN(**args)
+            make_dqn(**args)
 
 
 # ---- train: traced count, hard copy, vmap --------------------------------------------------------------------
@@ -219,7 +227,7 @@ def random_buffer(obs_shape, n_actions, key, rows=64, capacity=128):
 
 
 def test_hard_target_copy_happens_exactly_every_k_updates_under_a_traced_count():
-    dqn = DQN((5, 5, 2), 3, channels=3, hidden=8, batch_size=8)
+    dqn = make_dqn((5, 5, 2), 3, channels=3, hidden=8, batch_size=8)
     hp = DQNParams(lr_shared=1e-2, lr_actor=1e-2, target_period=3)
     buffer = random_buffer((5, 5, 2), 3, jax.random.PRNGKey(0))
     state0 = jax.jit(dqn.init)(jax.random.PRNGKey(1))
@@ -252,7 +260,7 @@ def test_hard_target_copy_happens_exactly_every_k_updates_under_a_traced_count()
 
 
 def test_train_vmaps_over_seeds_with_their_own_counts_and_compiles_once():
-    dqn = DQN((5, 5, 2), 3, channels=3, hidden=8, batch_size=8)
+    dqn = make_dqn((5, 5, 2), 3, channels=3, hidden=8, batch_size=8)
     hp = DQNParams(lr_shared=1e-2, lr_actor=1e-2, target_period=4)
     seeds = 3
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
@@ -311,7 +319,7 @@ class Corridor(Env):
 def test_dqn_learns_the_corridor():
     """Trained from random starts (exploration data reach the goal often enough), tested from the left end."""
     env, test_env = Corridor(random_start=True), Corridor()
-    dqn = DQN(env.spec.observation_shape, env.spec.action_size, channels=4, hidden=32, batch_size=32)
+    dqn = make_dqn(env.spec.observation_shape, env.spec.action_size, channels=4, hidden=32, batch_size=32)
     hp = DQNParams(gamma=0.9, lr_shared=2e-3, lr_actor=2e-3, target_period=50, eps_decay_frames=1500,
                    learning_starts=300)
     E, T, G = 4, env.spec.episode_length, 100
@@ -356,7 +364,7 @@ def test_reference_sized_dqn_plays_and_trains_on_minatar_through_the_rollout():
     import envs.minatar  # noqa: F401
 
     env = envs.make("breakout", episode_length=50)
-    dqn = DQN(env.spec.observation_shape, env.spec.action_size)
+    dqn = make_dqn(env.spec.observation_shape, env.spec.action_size)
     hp = DQNParams()
     obs0 = jnp.zeros(env.spec.observation_shape)
     example = {"obs": obs0, "action": jnp.zeros((), jnp.int32), "reward": jnp.zeros(()), "next_obs": obs0,

@@ -244,7 +244,7 @@ def test_elites_are_exact_top_k_and_bit_identical(scheme):
     for fit in ([1.0, 3, 3, 0, 3, 2, 5, -1, 3, 0.5],          # a tie straddles the elite cut
                 np.random.default_rng(1).normal(size=pop)):
         fit = jnp.asarray(fit, jnp.float32)
-        new = np.asarray(tell(x, fit, ga.init(jax.random.key(2), x, params), params).population)
+        new = np.asarray(tell(None, x, fit, ga.init(jax.random.key(2), x, params), params).population)
         top = np.argsort(-np.asarray(fit), kind="stable")[:3]
         np.testing.assert_array_equal(new[:3], np.asarray(x)[top])
         assert not any(np.array_equal(new[i], np.asarray(x)[j]) for i in range(3, pop) for j in range(pop))
@@ -257,7 +257,7 @@ def test_num_elites():
 
 def run_tells(ga, x, fitness, params, n_keys):
     def one(k):
-        return ga.tell(x, fitness, ga.init(k, x, params), params).population
+        return ga.tell(None, x, fitness, ga.init(k, x, params), params).population
     return np.asarray(jax.jit(jax.vmap(one))(jax.random.split(jax.random.key(5), n_keys)))
 
 
@@ -372,11 +372,11 @@ def test_tell_is_deterministic_for_a_key():
     p = ga.default_params()
     tell = jax.jit(ga.tell)
     s = ga.init(jax.random.key(1), x, p)
-    a, b = tell(x, fit, s, p), tell(x, fit, s, p)
+    a, b = tell(None, x, fit, s, p), tell(None, x, fit, s, p)
     np.testing.assert_array_equal(a.population, b.population)
     np.testing.assert_array_equal(jax.random.key_data(a.key), jax.random.key_data(b.key))
     assert int(a.generation) == 1
-    c = tell(x, fit, ga.init(jax.random.key(2), x, p), p)
+    c = tell(None, x, fit, ga.init(jax.random.key(2), x, p), p)
     assert not np.array_equal(a.population, c.population)
     assert not np.array_equal(jax.random.key_data(a.key), jax.random.key_data(s.key))
     np.testing.assert_array_equal(ga.ask(None, a), a.population)
@@ -397,7 +397,7 @@ def test_vmap_over_seeds_and_params_compiles_once():
 
         def generation(_, state):
             x = ga.ask(None, state)
-            return ga.tell(x, -jnp.sum(x ** 2, axis=1), state, params)
+            return ga.tell(None, x, -jnp.sum(x ** 2, axis=1), state, params)
         return jax.lax.fori_loop(0, 3, generation, state)
 
     keys = jax.random.split(jax.random.key(3), 3)
@@ -495,7 +495,7 @@ def test_bga_tell_keeps_elites_and_changes_heads_only_by_behaviour():
     heads = jax.vmap(lambda k: init_head(k, f, a).reshape(-1))(jax.random.split(jax.random.key(0), pop))
     fit = jnp.array([0.0, 4.0, 1.0, 2.0, 3.0])
     p = bga.default_params().replace(mut_frac=0.5)
-    s = jax.jit(bga.tell)(heads, fit, bga.init(jax.random.key(1), heads, p), p)
+    s = jax.jit(bga.tell)(None, heads, fit, bga.init(jax.random.key(1), heads, p), p)
     np.testing.assert_array_equal(s.population[0], heads[1])
     assert s.population.shape == heads.shape
 
@@ -535,9 +535,9 @@ def test_validation_of_shapes_and_params():
     with pytest.raises(ValueError, match="population"):
         ga.init(jax.random.key(0), jnp.zeros((3, 3)), p)
     with pytest.raises(ValueError, match="population"):
-        ga.tell(jnp.zeros((4, 2)), jnp.zeros(4), s, p)
+        ga.tell(None, jnp.zeros((4, 2)), jnp.zeros(4), s, p)
     with pytest.raises(ValueError, match="fitness"):
-        ga.tell(jnp.zeros((4, 3)), jnp.zeros(5), s, p)
+        ga.tell(None, jnp.zeros((4, 3)), jnp.zeros(5), s, p)
     for bad, field in [(dict(mutation_prob=1.5), "mutation_prob"), (dict(mut_frac=-0.1), "mut_frac"),
                        (dict(mut_strength=-1.0), "mut_strength"), (dict(weight_limit=0.0), "weight_limit"),
                        (dict(super_mut_prob=0.6, reset_prob=0.6), "reset_prob")]:

@@ -42,6 +42,14 @@ def test_metrics_match_the_pinned_run(name):
         assert_same(got["metrics"][key], want["metrics"][key], f"{name}: metric {key}")
     for part in sorted(want["state"]):
         assert_same(got["state"][part], want["state"][part], f"{name}: state.{part} (sum, sum of squares)")
+    # And what the numbers must show on their own (so a pinned run that trained nothing could not pass): frames
+    # played, gradient updates made, and a finite RL test return (and critic loss, where the learner has one).
+    m = got["metrics"]
+    assert m["frames"][-1] > 0 and sum(m["n_updates"]) > 0, name
+    for key in ("rl_test_return", "critic_loss"):
+        if key in m:
+            v = np.asarray(m[key], np.float64)
+            assert (~np.isnan(v)).any() and np.isfinite(v[~np.isnan(v)]).all(), (name, key, v)
 
 
 def test_the_comparison_catches_a_changed_number():

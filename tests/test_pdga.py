@@ -94,10 +94,10 @@ def test_tell_keeps_the_elites_and_needs_a_context():
     state = ga.init(jax.random.PRNGKey(0), pop, GAParams())
     fitness = jnp.array([0.0, 3.0, 1.0, 2.0])
     with pytest.raises(ValueError, match="PDContext"):
-        ga.tell(pop, fitness, state, GAParams())
+        ga.tell(None, pop, fitness, state, GAParams())
     ctx = PDContext(act=linear_act, q=lambda o, a: -jnp.sum(a ** 2, -1),
                     states=jnp.asarray(rng.normal(size=(4, 20, 3)), jnp.float32), valid=jnp.ones((4, 20), bool))
-    new = jax.jit(lambda p, f, s: ga.tell(p, f, s, GAParams(mutation_prob=1.0), ctx))(pop, fitness, state)
+    new = jax.jit(lambda p, f, s: ga.tell(None, p, f, s, GAParams(mutation_prob=1.0), ctx))(pop, fitness, state)
     assert ga.num_elites == 1
     np.testing.assert_array_equal(new.population[0], pop[1])       # the elite, untouched
     assert not np.allclose(new.population[1:], pop[1:])

@@ -61,28 +61,8 @@ def test_minatar_evorainbow_exp_table_9_with_whole_q_networks(env, damp, tau):
     assert config.learner == "dqn" and config.architecture == "private" and config.inject_every == 10
 
 
-@pytest.mark.parametrize("algo", [a for a in presets.names() if a != "dqn"])   # dqn: MinAtar (test_dqn)
-def test_every_preset_runs_generations_vmapped_over_seeds(algo):
-    """Two generations of each preset on ``point`` (small networks and population), two seeds vmapped in one
-    compiled chunk: frames are played, and every logged number that is defined is finite."""
-    import jax
-    import numpy as np
-
-    from jerl.train import make_train, stack_hparams
-    kw = dict(pop_size=4) if presets.make(algo, "point")[0].pop_size else {}
-    config, hp = presets.make(algo, "point", gens_per_chunk=2, num_test_episodes=1, warmup_frames=50,
-                              learning_starts=50, batch_size=16, buffer_size=5_000, **kw)
-    if config.interaction == "ea_master":
-        config = config.replace(warmup_frames=0, n_grad=2)
-    _, init, run_chunk = make_train(config)
-    states = init(jax.random.split(jax.random.PRNGKey(0), 2), stack_hparams([hp, hp]))
-    states, metrics = run_chunk(states)
-    frames = np.asarray(states.frames)
-    assert frames.shape == (2,) and (frames > 0).all()
-    assert int(np.asarray(metrics["n_updates"]).sum()) > 0
-    for name in ("rl_test_return", "critic_loss"):
-        v = np.asarray(metrics[name])
-        assert np.isfinite(v[~np.isnan(v)]).all() and (~np.isnan(v)).any(), (algo, name, v)
+# Every preset's first generations run, train and stay finite: tests/test_golden.py (it pins their numbers too);
+# vmapped seeds in one compiled chunk: tests/test_algorithm.py.
 
 
 # Meta-World rows of Tables 8 and 9, typed in from the paper (task, noise, tau, p | noise, tau of EvoRainbow-Exp).

@@ -17,6 +17,7 @@ import pytest
 
 import envs
 from jerl.architectures import Private, Shared
+from jerl.learners import PopulationSignals
 from jerl.learners.sac import SAC, SACParams, SACState, losses
 from jerl.replay import replay_add, replay_init, replay_sample
 from jerl.rollout import rollout
@@ -373,7 +374,7 @@ def test_train_with_traced_count_is_that_many_updates():
 
     def run(state, n):
         traces.append(1)
-        return sac.train(state, buffer, key, n, hp, heads=jnp.zeros((2, 5, ACT)), ea_active=True)
+        return sac.train(state, buffer, key, n, hp, PopulationSignals(heads=jnp.zeros((2, 5, ACT)), ea_active=True))
 
     train = jax.jit(run)
     results = {n: train(s, jnp.int32(n)) for n in (0, 1, 3)}

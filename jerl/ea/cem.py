@@ -61,7 +61,10 @@ class SepCEM:
     def default_params(self) -> CEMParams:
         return CEMParams()
 
-    def init(self, mean: jax.Array, params: CEMParams) -> CEMState:
+    def init(self, key: jax.Array | None, mean: jax.Array, params: CEMParams) -> CEMState:
+        """The distribution centred on ``mean`` (one genome, the template), every variance ``sigma_init``. The
+        key is unused: the release starts CEM from the RL actor's random initial weights, drawn by the caller."""
+        del key
         mean = jnp.asarray(mean)
         if mean.shape != (self.num_params,):
             raise ValueError(f"mean must have shape ({self.num_params},), got {mean.shape}")
@@ -73,7 +76,9 @@ class SepCEM:
             generation=jnp.zeros((), jnp.int32),
         )
 
-    def ask(self, key: jax.Array, state: CEMState) -> jax.Array:
+    def ask(self, key: jax.Array, state: CEMState, params: CEMParams | None = None) -> jax.Array:
+        """``pop_size`` samples [pop, num_params] of N(mean, var) (mirrored pairs when antithetic); ``params``
+        is unused (the variance lives in the state)."""
         if self.antithetic:
             half = jax.random.normal(key, (self.pop_size // 2, self.num_params), state.mean.dtype)
             eps = jnp.concatenate([half, -half])
@@ -91,10 +96,10 @@ class SepCEM:
         generation, so it takes the slot of this generation's worst sample."""
         return worst_slot(fitness, inject)
 
-    def tell(self, samples: jax.Array, fitness: jax.Array, state: CEMState,
+    def tell(self, key: jax.Array | None, samples: jax.Array, fitness: jax.Array, state: CEMState,
              params: CEMParams, context: Any = None) -> CEMState:
-        """The distribution refitted to the best ``parents`` samples (``context`` is unused: CEM reads only the
-        fitness)."""
+        """The distribution refitted to the best ``parents`` samples (deterministic, so ``key`` is unused;
+        ``context`` too: CEM reads only the fitness)."""
         if samples.shape != (self.pop_size, self.num_params):
             raise ValueError(f"samples must have shape ({self.pop_size}, {self.num_params}), "
                              f"got {samples.shape}")

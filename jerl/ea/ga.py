@@ -11,7 +11,8 @@ Unlike sepCEM the population persists across generations: ``ask`` returns ``stat
 the evaluated population (with, say, the RL actor's copy in its slot) into the next one. As in ``SepCEM``,
 structure (sizes, operator kinds, the layout) lives on the object and is static under jit; every numeric
 hyperparameter lives in ``GAParams``, a traced pytree, so a vmapped sweep compiles once. Randomness comes from a
-key carried in the state, so ``tell`` has SepCEM's signature and is a pure function of its arguments.
+key carried in the state (ERL's generator runs on across generations), so ``tell`` is a pure function of its
+arguments and ignores the key that every EA's ``tell`` is given (the uniform signature of ``jerl.ea``).
 
 Genomes are rows of a FLAT matrix [pop, num_params] (``jerl.population.flatten`` order). A *layout* (a tuple of
 ``Block``) says how a flat vector splits into the network's arrays, which the structured operators need:
@@ -372,15 +373,17 @@ class GA:
         self.check_params(params)
         return GAState(population=population, key=key, generation=jnp.zeros((), jnp.int32))
 
-    def ask(self, key: jax.Array | None, state: GAState) -> jax.Array:
-        """The current population [pop, num_params] (the key is unused; SepCEM's signature)."""
+    def ask(self, key: jax.Array | None, state: GAState, params: GAParams | None = None) -> jax.Array:
+        """The current population [pop, num_params] (the key and params are unused: the GA's population is
+        its state)."""
         return state.population
 
-    def tell(self, population: jax.Array, fitness: jax.Array, state: GAState, params: GAParams,
-             context: Any = None) -> GAState:
+    def tell(self, key: jax.Array | None, population: jax.Array, fitness: jax.Array, state: GAState,
+             params: GAParams, context: Any = None) -> GAState:
         """Next generation from the evaluated ``population`` (which may differ from state.population where the
-        step overwrote a slot) and its ``fitness`` (higher is better). ``context`` is passed to ``child``
-        (a subclass's operators may need more than the genomes, e.g. PD-GA's critic and visited states)."""
+        step overwrote a slot) and its ``fitness`` (higher is better). The randomness is ``state.key``'s (see
+        the module docstring), so ``key`` is unused. ``context`` is passed to ``child`` (a subclass's operators
+        may need more than the genomes, e.g. PD-GA's critic and visited states)."""
         if population.shape != (self.pop_size, self.num_params):
             raise ValueError(f"population must have shape ({self.pop_size}, {self.num_params}), "
                              f"got {population.shape}")

@@ -72,11 +72,11 @@ class PDGA(GA):
 
     uses_context: ClassVar[bool] = True    # its operators read the critic, the policy and the states played
 
-    def tell(self, population: jax.Array, fitness: jax.Array, state: GAState, params: GAParams,
-             context: PDContext | None = None) -> GAState:
+    def tell(self, key: jax.Array | None, population: jax.Array, fitness: jax.Array, state: GAState,
+             params: GAParams, context: PDContext | None = None) -> GAState:
         if context is None:
             raise ValueError("PD-GA's tell needs a PDContext (the policy, the critic and the individuals' states)")
-        return super().tell(population, fitness, state, params, context)
+        return super().tell(key, population, fitness, state, params, context)
 
     def child(self, kc, km, base, donor, cross, mutate, population, fitness, params: GAParams,
               context: PDContext):

@@ -4,7 +4,21 @@ from __future__ import annotations
 
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
+from flax import struct
+
 LEARNERS = ("td3", "sac", "dqn")
+
+
+@struct.dataclass
+class PopulationSignals:
+    """What the population hands the learner in a generation, as one optional pytree. Only TD3 reads it (ERL-Re2's
+    PeVFA and representation term, the Elite Policy Guide); SAC and DQN learn from the shared buffer alone and
+    ignore it. Every field defaults to "no population"."""
+    heads: Any = None        # [K, ...] the population's linear heads and the RL actor's (the PeVFA's inputs);
+                             # None: the RL actor's own head only
+    ea_active: Any = False   # the population has played: the representation also follows the PeVFA's term
+    guide: Any = None        # the elite genome the actor imitates (Elite Policy Guide); None: no guide
+    guide_on: Any = False    # whether it imitates this generation (not when the elite is the RL copy)
 
 
 @runtime_checkable
@@ -26,9 +40,10 @@ class Learner(Protocol):
     def init(self, key, hp=None) -> Any:
         """The learner's state: ``state.shared`` and ``state.actor`` (a genome in the architecture's format)."""
 
-    def train(self, state, buffer, key, num_updates, hp, heads=None, ea_active=True, **guide) -> tuple[Any, dict]:
-        """``num_updates`` (traced) gradient iterations on ``buffer``; (state, mean losses). ``heads`` are the
-        population's linear heads for the PeVFA, ``guide``/``guide_on`` the Elite Policy Guide's target."""
+    def train(self, state, buffer, key, num_updates, hp,
+              population: PopulationSignals | None = None) -> tuple[Any, dict]:
+        """``num_updates`` (traced) gradient iterations on ``buffer``; (state, mean losses). ``population``: what
+        the population tells the learner this generation (None: nothing, as for plain RL)."""
 
     def explore(self, state, obs, key, hp, frames=None) -> Any:
         """The RL actor's exploration actions for ``obs`` (``frames``: RL frames so far, for schedules)."""
@@ -54,6 +69,5 @@ def make_learner(config, arch):
         if not arch.discrete or len(arch.obs_shape) != 3:
             raise ValueError(f"config.learner = 'dqn' needs image observations and discrete actions (MinAtar); "
                              f"got observation shape {arch.obs_shape or (arch.obs_size,)}, discrete={arch.discrete}")
-        return DQN(arch.obs_shape, arch.action_size, arch.channels, arch.hidden[-1], config.batch_size,
-                   private=arch.name == "private")
+        return DQN(arch, config.batch_size)
     raise ValueError(f"config.learner = {config.learner!r} is not allowed: learner must be one of {LEARNERS}")

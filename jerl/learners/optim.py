@@ -11,11 +11,13 @@ import jax
 import optax
 
 
-def _optimizer(max_norm=1.0):
+def adam(max_norm=1.0) -> optax.GradientTransformation:
+    """Global-norm clipping then Adam's scaling (no learning rate), on one flattened vector."""
     return optax.flatten(optax.chain(optax.clip_by_global_norm(max_norm), optax.scale_by_adam(eps=1e-8)))
 
 
-def _adam_step(params, grads, opt_state, lr, max_norm):
-    updates, opt_state = _optimizer(max_norm).update(grads, opt_state, params)
+def adam_step(params, grads, opt_state, lr, max_norm):
+    """One step of ``adam(max_norm)`` with the (traced) learning rate ``lr``: (params, optimiser state)."""
+    updates, opt_state = adam(max_norm).update(grads, opt_state, params)
     params = jax.tree.map(lambda p, u: p - lr * u, params, updates)
     return params, opt_state

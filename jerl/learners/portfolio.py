@@ -94,8 +94,9 @@ class Portfolio:
     def q_value(self, state: PortfolioState, obs, action):
         return self.td3.q_value(state._of_best(state.learners), obs, action)
 
-    def train(self, state: PortfolioState, buffer, key, num_updates, hp: TD3Params, heads=None, ea_active=False):
-        """Every learner ``num_updates`` TD3 iterations (with its own discount) on the shared buffer."""
+    def train(self, state: PortfolioState, buffer, key, num_updates, hp: TD3Params, population=None):
+        """Every learner ``num_updates`` TD3 iterations (with its own discount) on the shared buffer. CERL's
+        learners are private-architecture TD3 without a PeVFA or guide, so ``population`` is ignored."""
         keys = jax.random.split(key, self.k)
         learners, losses = jax.vmap(lambda learner, k, h: self.td3.train(learner, buffer, k, num_updates, h))(
             state.learners, keys, self._hps(hp))

@@ -2,11 +2,74 @@
 
 A surrogate is a value source (the RL ``critic`` Q(s, a), or the ``pevfa`` Q(s, a, W) that reads the
 individual's head) applied in one of two forms: ``hstep`` (H real steps, then the value at s_H) or ``buffer``
-(the mean value of the individual's actions on states drawn from the replay buffer, no steps at all)."""
+(the mean value of the individual's actions on states drawn from the replay buffer, no steps at all), and used
+either per generation (a coin: this generation's fitness is the surrogate's) or per individual (Individual
+Control: 2N candidates ranked before any plays, the best N evaluated for real)."""
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
+
+from jerl.replay import replay_sample
+
+
+@dataclasses.dataclass(frozen=True)
+class Surrogate:
+    """One run's surrogate, as static structure: ``source`` critic | pevfa | none, ``form`` hstep | buffer (""
+    for none), ``usage`` generation | individual, the H of the H-step form and the buffer states the Buffer
+    form averages over."""
+    source: str
+    form: str
+    usage: str
+    horizon: int
+    n_states: int
+
+    @classmethod
+    def from_config(cls, config) -> "Surrogate":
+        source, _, form = config.surrogate.partition("_")
+        return cls(source, form, config.surrogate_usage, config.horizon, config.surrogate_states)
+
+    @property
+    def per_generation(self) -> bool:
+        """A coin per generation decides whether the fitness is the surrogate's."""
+        return self.source != "none" and self.usage == "generation"
+
+    @property
+    def per_individual(self) -> bool:
+        return self.source != "none" and self.usage == "individual"
+
+    def play_steps(self, episode_length: int) -> int:
+        """How far the population plays in a generation that uses the surrogate: H steps for the H-step form,
+        none at all for a Buffer one (it reads stored states only)."""
+        return self.horizon if self.form == "hstep" else 0
+
+    def value_fn(self, rl, arch, learner_state):
+        """``value(genome, obs [k, ...]) -> [k]``: the critic's (or PeVFA's) value of the genome's actions."""
+        def value(genome, obs):
+            a = arch.act(learner_state.shared, genome, obs)
+            if self.source == "pevfa":
+                return rl.pevfa_value(learner_state, obs, a, arch.head(genome))
+            return rl.q_value(learner_state, obs, a)
+        return value
+
+    def fitness(self, value, genomes, gamma, *, traj=None, buffer=None, key=None, form: str | None = None):
+        """[N] surrogate fitness of the stacked ``genomes``: from the H-step window ``traj`` played (its first N
+        rows), or from ``n_states`` states of ``buffer`` drawn with ``key``. ``form`` overrides the run's (the
+        Individual Control ranks with the Buffer form)."""
+        if (form or self.form) == "hstep":
+            n = jax.tree.leaves(genomes)[0].shape[0]
+            q_h = jax.vmap(lambda g, o: value(g, o[None])[0])(genomes, traj.final_obs[:n])
+            return hstep_bootstrap(traj.discounted[:n], q_h, traj.ended[:n], gamma, self.horizon)
+        return buffer_fitness(value, genomes, replay_sample(buffer, key, self.n_states)["obs"])
+
+
+def individual_control(key, wide_ea, ea_state, score, n: int) -> jax.Array:
+    """Individual Control: ask the EA's distribution for 2N candidates and keep the N that ``score`` (the
+    surrogate, flat genomes [2N, ...] -> [2N]) ranks best (ties by index)."""
+    candidates = wide_ea.ask(key, ea_state)
+    return candidates[jnp.argsort(-score(candidates), stable=True)[:n]]
 
 
 def generation_control(key, theta) -> jax.Array:

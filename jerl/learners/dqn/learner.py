@@ -24,9 +24,7 @@ import optax
 from flax import struct
 
 from jerl.learners.dqn import losses
-from jerl.learners.dqn.networks import ConvTorso
 from jerl.learners.iterate import mean_over_updates
-from jerl.networks import apply_head, init_head
 from jerl.replay import ReplayState
 
 
@@ -91,62 +89,49 @@ def _hard_copy(copy, online, target):
 
 @dataclasses.dataclass(frozen=True)
 class DQN:
+    """``arch``: the architecture over image observations and discrete actions (``jerl.architectures``), as
+    TD3 and SAC take theirs. Shared: the conv torso and its ReLU units are the shared representation and the Q
+    head [F + 1, A] is the genome; private: the whole Q-network ``{"torso", "head"}`` is the genome (the
+    reference's network either way: ``arch.channels`` filters, ``arch.hidden[-1]`` units)."""
     # Declared capabilities (jerl.learners.Learner): the soft update moves the Q head (or network) and its target.
     observes: ClassVar[bool] = False
     soft_updated: ClassVar[tuple] = ("actor", "actor_target")
-    obs_shape: tuple                 # (H, W, C); MinAtar: (10, 10, C)
-    n_actions: int
-    channels: int = 16               # conv filters
-    hidden: int = 128                # units of the last shared layer (= the head's F)
+    arch: Any
     batch_size: int = 32
-    private: bool = False            # genome = the whole Q-network (EvoRainbow-Exp) instead of its last layer
 
     def __post_init__(self):
-        shape = tuple(self.obs_shape)
+        shape = tuple(self.arch.obs_shape)
+        if not self.arch.discrete:
+            raise ValueError("DQN needs an architecture with discrete actions (arch.discrete = True)")
         if len(shape) != 3 or any(not isinstance(d, int) or d < 1 for d in shape) or min(shape[:2]) < 3:
-            raise ValueError(f"obs_shape must be (H, W, C) with H, W >= 3 (a 3x3 convolution), got {self.obs_shape!r}")
-        object.__setattr__(self, "obs_shape", shape)
-        for name in ("n_actions", "channels", "hidden", "batch_size"):
-            v = getattr(self, name)
+            raise ValueError(f"obs_shape must be (H, W, C) with H, W >= 3 (a 3x3 convolution), got "
+                             f"{self.arch.obs_shape or (self.arch.obs_size,)!r}")
+        for name, v in (("n_actions", self.arch.action_size), ("channels", self.arch.channels),
+                        ("hidden", self.arch.hidden[-1]), ("batch_size", self.batch_size)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
 
-    # ---- the network, as shared representation + genome ----------------------------------------------------
     @property
-    def torso(self) -> ConvTorso:
-        return ConvTorso(self.channels, self.hidden)
+    def n_actions(self) -> int:
+        return self.arch.action_size
 
-    def init_shared(self, key):
-        if self.private:
-            return {}
-        return self.torso.init(key, jnp.zeros(self.obs_shape, jnp.float32))
-
-    def init_head(self, key, scale: float = 1.0) -> Any:
-        """A genome: the last layer (shared architecture) or the whole network (private)."""
-        if self.private:
-            kt, kh = jax.random.split(key)
-            return {"torso": self.torso.init(kt, jnp.zeros(self.obs_shape, jnp.float32)),
-                    "head": init_head(kh, self.hidden, self.n_actions, scale)}
-        return init_head(key, self.hidden, self.n_actions, scale)
-
-    def features(self, shared, obs):
-        return self.torso.apply(shared, obs)
+    @property
+    def private(self) -> bool:
+        return not self.arch.has_shared
 
     def q_values(self, shared, head, obs):
         """Q(obs, .) [..., A] for the representation ``shared`` and the genome ``head``."""
-        if self.private:
-            return apply_head(head["head"], self.torso.apply(head["torso"], obs))
-        return apply_head(head, self.features(shared, obs))
+        return self.arch.outputs(shared, head, obs)
 
     def greedy(self, shared, head, obs):
         """The policy of a genome: argmax_a Q (the first maximum on ties), int32 [...]."""
-        return jnp.argmax(self.q_values(shared, head, obs), axis=-1).astype(jnp.int32)
+        return self.arch.act(shared, head, obs)
 
     # ---- state and acting -------------------------------------------------------------------------------------
     def init(self, key, hp: DQNParams | None = None) -> DQNState:
         k_shared, k_actor = jax.random.split(key)
-        shared = self.init_shared(k_shared)
-        actor = self.init_head(k_actor)
+        shared = self.arch.init_shared(k_shared)
+        actor = self.arch.init_genome(k_actor)
         opt = {name: _optimizer(0.95, 0.01).init(p) if jax.tree.leaves(p) else ()
                for name, p in (("shared", shared), ("actor", actor))}
         return DQNState(shared, shared, actor, actor, opt, jnp.zeros((), jnp.int32))
@@ -190,11 +175,9 @@ class DQN:
         return state, {"q_loss": loss}
 
     # ---- many updates, a traced count -------------------------------------------------------------------------
-    def train(self, state: DQNState, buffer: ReplayState, key, num_updates, hp: DQNParams, heads=None,
-              ea_active=False):
+    def train(self, state: DQNState, buffer: ReplayState, key, num_updates, hp: DQNParams, population=None):
         """``num_updates`` updates (a traced count), each on a fresh uniform batch from ``buffer``. Returns the
-        state and the mean loss over the updates (0 when there were none). ``heads`` and ``ea_active`` are
-        accepted for the contract TD3.train has (EvoRainbow's PeVFA); plain DQN does not use them."""
-        del heads, ea_active
+        state and the mean loss over the updates (0 when there were none). ``population``
+        (``PopulationSignals``, which only TD3 reads) is accepted for the learners' one signature and ignored."""
         return mean_over_updates(lambda st, batch, k: self.update(st, batch, k, hp), state, buffer, key,
                                  num_updates, self.batch_size, {"q_loss": jnp.zeros((), jnp.float32)})

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jerl.learners.iterate import mean_over_updates
-from jerl.learners.optim import _adam_step, _optimizer
+from jerl.learners.optim import adam, adam_step
 from jerl.learners.sac import losses
 from jerl.networks import TwinQ, init_head
 from jerl.population import blend
@@ -102,7 +102,7 @@ class SAC:
         log_std = init_head(k_log_std, self.arch.hidden[-1], self.arch.action_size, 0.1)
         critic = self.critic.init(k_critic, obs, act)
         log_alpha = jnp.log(jnp.asarray(hp.init_alpha, jnp.float32))
-        opt = {name: _optimizer().init(p) if jax.tree.leaves(p) else () for name, p in
+        opt = {name: adam().init(p) if jax.tree.leaves(p) else () for name, p in
                dict(shared=shared, actor=actor, log_std=log_std, critic=critic, log_alpha=log_alpha).items()}
         return SACState(shared, shared, actor, log_std, critic, critic, log_alpha, opt, jnp.zeros((), jnp.int32))
 
@@ -137,22 +137,22 @@ class SAC:
 
         c_loss, g = jax.value_and_grad(losses.critic_loss)(
             state.critic, state, batch, k_critic, hp, self.arch, self.critic)
-        critic, opt["critic"] = _adam_step(state.critic, g, opt["critic"], hp.lr_critic, hp.max_grad_norm)
+        critic, opt["critic"] = adam_step(state.critic, g, opt["critic"], hp.lr_critic, hp.max_grad_norm)
 
         (a_loss, logp), (g_actor, g_log_std, g_shared) = jax.value_and_grad(losses.actor_loss, has_aux=True)(
             (state.actor, state.log_std, state.shared), critic, state.log_alpha, batch, k_actor, self.arch,
             self.critic)
-        actor, opt["actor"] = _adam_step(state.actor, g_actor, opt["actor"], hp.lr_actor, hp.max_grad_norm)
-        log_std, opt["log_std"] = _adam_step(state.log_std, g_log_std, opt["log_std"], hp.lr_actor,
+        actor, opt["actor"] = adam_step(state.actor, g_actor, opt["actor"], hp.lr_actor, hp.max_grad_norm)
+        log_std, opt["log_std"] = adam_step(state.log_std, g_log_std, opt["log_std"], hp.lr_actor,
                                              hp.max_grad_norm)
         shared = state.shared
         if self.arch.has_shared:
-            shared, opt["shared"] = _adam_step(state.shared, g_shared, opt["shared"], hp.lr_shared,
+            shared, opt["shared"] = adam_step(state.shared, g_shared, opt["shared"], hp.lr_shared,
                                                hp.max_grad_norm)
 
         target_entropy = self.target_entropy(hp)
         t_loss, g = jax.value_and_grad(losses.temperature_loss)(state.log_alpha, logp, target_entropy)
-        log_alpha, opt["log_alpha"] = _adam_step(state.log_alpha, g, opt["log_alpha"], hp.lr_alpha,
+        log_alpha, opt["log_alpha"] = adam_step(state.log_alpha, g, opt["log_alpha"], hp.lr_alpha,
                                                  hp.max_grad_norm)
 
         state = state.replace(
@@ -166,14 +166,12 @@ class SAC:
         return state, metrics
 
     # ---- many iterations, a traced count -------------------------------------------------------------------------
-    def train(self, state: SACState, buffer: ReplayState, key, num_updates, hp: SACParams, heads=None,
-              ea_active=False):
+    def train(self, state: SACState, buffer: ReplayState, key, num_updates, hp: SACParams, population=None):
         """``num_updates`` iterations (a traced count); iteration i samples its batch and updates with
         ``k_batch, k_update = jax.random.split(jax.random.fold_in(key, i))``. Returns the state and the mean of
         each metric over the iterations (zeros for none); ``alpha`` is the temperature after each iteration and
-        ``entropy`` the actor step's estimate -mean log pi. ``heads`` and ``ea_active`` (TD3's PeVFA inputs) are
-        accepted for the same call signature and ignored."""
-        del heads, ea_active
+        ``entropy`` the actor step's estimate -mean log pi. ``population`` (``PopulationSignals``, which only TD3
+        reads) is accepted for the learners' one signature and ignored."""
         zero = {k: jnp.zeros((), jnp.float32) for k in METRICS}
         return mean_over_updates(lambda st, batch, k: self.update(st, batch, k, hp), state, buffer, key,
                                  num_updates, self.batch_size, zero)

@@ -12,7 +12,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jerl.learners.optim import _adam_step, _optimizer
+from jerl.learners import PopulationSignals
+from jerl.learners.optim import adam, adam_step
 from jerl.learners.td3 import losses
 from jerl.networks import PeVFA, TwinQ
 from jerl.population import blend
@@ -85,7 +86,7 @@ class TD3:
         actor = self.arch.init_genome(k_actor, scale=0.1)   # the release scales the RL head's init by 0.1
         critic = self.critic.init(k_critic, obs, act)
         pevfa = self.pevfa.init(k_pevfa, obs, act, self.arch.head(actor)) if self.use_pevfa else {}
-        opt = {name: _optimizer().init(p) if jax.tree.leaves(p) else () for name, p in
+        opt = {name: adam().init(p) if jax.tree.leaves(p) else () for name, p in
                dict(shared=shared, actor=actor, critic=critic, pevfa=pevfa).items()}
         return TD3State(shared, shared, actor, actor, critic, critic, pevfa, pevfa, opt, jnp.zeros((), jnp.int32))
 
@@ -118,13 +119,13 @@ class TD3:
             head = heads[jax.random.randint(k_pv, (), 0, heads.shape[0])]
             pv_loss, g = jax.value_and_grad(losses.pevfa_loss)(
                 state.pevfa, state, head, batch, hp, self.arch, self.pevfa)
-            pevfa, pevfa_opt = _adam_step(state.pevfa, g, state.opt["pevfa"], hp.lr_pevfa, hp.max_grad_norm)
+            pevfa, pevfa_opt = adam_step(state.pevfa, g, state.opt["pevfa"], hp.lr_pevfa, hp.max_grad_norm)
             state = state.replace(pevfa=pevfa, opt={**state.opt, "pevfa": pevfa_opt})
             metrics["pevfa_loss"] = pv_loss
 
         c_loss, g = jax.value_and_grad(losses.critic_loss)(
             state.critic, state, batch, k_noise, hp, self.arch, self.critic)
-        critic, critic_opt = _adam_step(state.critic, g, state.opt["critic"], hp.lr_critic, hp.max_grad_norm)
+        critic, critic_opt = adam_step(state.critic, g, state.opt["critic"], hp.lr_critic, hp.max_grad_norm)
         state = state.replace(critic=critic, opt={**state.opt, "critic": critic_opt})
         metrics["critic_loss"] = c_loss
 
@@ -149,9 +150,9 @@ class TD3:
                     g_shared = jax.grad(lambda shared: losses.policy_and_representation_loss(
                         (state.actor, shared), *rep_args)[0])(state.shared)
             if self.arch.has_shared:
-                new["shared"], opt["shared"] = _adam_step(state.shared, g_shared, opt["shared"], hp.lr_shared,
+                new["shared"], opt["shared"] = adam_step(state.shared, g_shared, opt["shared"], hp.lr_shared,
                                                           hp.max_grad_norm)
-            new["actor"], opt["actor"] = _adam_step(state.actor, g_actor, opt["actor"], hp.lr_actor,
+            new["actor"], opt["actor"] = adam_step(state.actor, g_actor, opt["actor"], hp.lr_actor,
                                                     hp.max_grad_norm)
             state = state.replace(**new, opt=opt)
             state = state.replace(
@@ -177,7 +178,7 @@ class TD3:
         Returns the state (its critic trained) and the improved genome. CEM-RL also soft-updates an actor target
         during the actor phase that nothing reads afterwards (the next individual resets it): jerl skips it."""
         state = state.replace(actor=genome, actor_target=genome,
-                              opt={**state.opt, "actor": _optimizer().init(genome)})
+                              opt={**state.opt, "actor": adam().init(genome)})
         k_critic, k_actor = jax.random.split(key)
 
         def critic_iteration(i, carry):
@@ -186,7 +187,7 @@ class TD3:
             batch = replay_sample(buffer, k_batch, self.batch_size)
             loss, g = jax.value_and_grad(losses.critic_loss)(state.critic, state, batch, k_noise, hp, self.arch,
                                                               self.critic)
-            critic, opt = _adam_step(state.critic, g, state.opt["critic"], hp.lr_critic, hp.max_grad_norm)
+            critic, opt = adam_step(state.critic, g, state.opt["critic"], hp.lr_critic, hp.max_grad_norm)
             state = state.replace(critic=critic, critic_target=blend(critic, state.critic_target, hp.tau),
                                   opt={**state.opt, "critic": opt})
             return state, total + loss
@@ -196,7 +197,7 @@ class TD3:
             batch = replay_sample(buffer, jax.random.fold_in(k_actor, i), self.batch_size)
             loss, g = jax.value_and_grad(losses.actor_loss)(state.actor, state.shared, state.critic, batch,
                                                              self.arch, self.critic)
-            actor, opt = _adam_step(state.actor, g, state.opt["actor"], hp.lr_actor, hp.max_grad_norm)
+            actor, opt = adam_step(state.actor, g, state.opt["actor"], hp.lr_actor, hp.max_grad_norm)
             return state.replace(actor=actor, opt={**state.opt, "actor": opt}), total + loss
 
         zero = jnp.zeros((), jnp.float32)
@@ -206,16 +207,18 @@ class TD3:
         return state.replace(updates=state.updates + critic_steps + actor_steps), state.actor, metrics
 
     # ---- many iterations, a traced count ---------------------------------------------------------------------
-    def train(self, state: TD3State, buffer: ReplayState, key, num_updates, hp: TD3Params, heads=None,
-              ea_active=False, guide=None, guide_on=False):
+    def train(self, state: TD3State, buffer: ReplayState, key, num_updates, hp: TD3Params,
+              population: PopulationSignals | None = None):
         """``num_updates`` gradient iterations (a traced count: as many as frames stored this generation).
         Returns the state and the mean of each loss over the iterations (actor loss over policy steps).
-        ``guide``/``guide_on`` (with ``policy_guide``): the elite genome the actor imitates, and whether to."""
+        ``population``: the PeVFA's heads, whether the EA is active (the representation term) and, with
+        ``policy_guide``, the elite genome the actor imitates and whether to; None is plain TD3's view."""
+        p = PopulationSignals() if population is None else population
+        guide, guide_on = p.guide, p.guide_on
         if self.policy_guide and guide is None:
             guide, guide_on = state.actor, False
-        if heads is None:
-            heads = self.arch.head(state.actor)[None]
-        ea_active = jnp.asarray(ea_active)
+        heads = self.arch.head(state.actor)[None] if p.heads is None else p.heads
+        ea_active = jnp.asarray(p.ea_active)
         D = self.policy_delay
 
         def iteration(state, i, policy_step: bool):
