@@ -45,12 +45,15 @@ def rollout(name: str):
 
 # Continuous-control tasks; MinAtar's discrete games have their own tests (tests/test_minatar.py).
 DISCRETE = {"breakout", "asterix", "freeway", "space-invaders"}
-# The Meta-World tasks are listed everywhere but built only where the metaworld package (their XMLs) is installed:
-# the conformance tests below cover them there (CI installs it: .ci/run) and skip them elsewhere.
+# The Meta-World tasks are listed everywhere but built only where the metaworld package (their XMLs) is installed
+# (CI installs it: .ci/run). They are one class over eight XMLs and reward functions, so the generic conformance
+# below runs on one of them (push-back) and skips elsewhere; every task's own reset, step, frame stacking, reward
+# range and info keys under jit and vmap are tests/test_metaworld_port.py's (each task costs minutes on a CPU).
 METAWORLD = {n for n in envs.names() if n.startswith("metaworld-")}
 HAVE_METAWORLD = importlib.util.find_spec("metaworld") is not None
 NAMES = [pytest.param(n, marks=pytest.mark.skipif(not HAVE_METAWORLD, reason="metaworld is not installed"))
-         if n in METAWORLD else n for n in envs.names() if n not in DISCRETE]
+         if n in METAWORLD else n for n in envs.names() if n not in DISCRETE
+         and (n not in METAWORLD or n == "metaworld-push-back")]
 
 
 def test_registry_lists_all_tasks():

@@ -1,6 +1,7 @@
 """Reliability: exact resume after a real SIGKILL, determinism, validated configs (fuzzed), the NaN guard."""
 from __future__ import annotations
 
+import atexit
 import json
 import math
 import os
@@ -10,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 
 import jax
@@ -31,8 +33,18 @@ CLI = [sys.executable, "-m", "jerl.cli", "train", "--env", "point", "--algo", "e
        "--no-progress"]
 
 
-def _run(args, **kw):
+# Every CLI process here compiles the same programs: one persistent compilation cache for the session's processes
+# makes the second and later compiles a disk read (a cached executable is the same executable, so no number moves).
+# The uninterrupted reference run compiles without it, so that it runs as long as ever (the folder-lock test needs
+# it still running while two other processes are refused).
+CACHE = tempfile.mkdtemp(prefix="jerl-test-jax-cache-")
+atexit.register(shutil.rmtree, CACHE, True)
+
+
+def _run(args, cache=True, **kw):
     env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    if cache:
+        env.update(JAX_COMPILATION_CACHE_DIR=CACHE, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
     return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, **kw)
 
 
@@ -72,7 +84,7 @@ def straight(tmp_path_factory):
     """The uninterrupted run that the interrupted ones must equal: started once, in the background, while the
     tests that need it running (the folder lock) or finished (everything else) go on."""
     out = str(tmp_path_factory.mktemp("straight") / "run")
-    p = _run(CLI + ["--out", out])
+    p = _run(CLI + ["--out", out], cache=False)
     yield out, p
     if p.poll() is None:
         p.kill()
