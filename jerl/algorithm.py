@@ -4,8 +4,9 @@ Every preset of ``jerl.presets`` (EvoRainbow, EvoRainbow-Exp, the ERL family, CE
 DQN) is this step with different static structure (``Config``) and numbers (``HParams``): the three interaction
 modes (Parallel, EA-Master, RL-Master), the EAs, learners and surrogates are parts of it, and TD3 is the step with
 no population. ``ERL.step`` calls the phases of a generation in the paper's order, each a method that owns its
-branches; the learners and EAs declare what the step may ask of them (``jerl.learners.Learner``; every EA's
-``params_group``, ``uses_context`` and ``rl_slot``). The step reads in the order of the release
+branches; the parts supply their own behaviour: the interaction mode its hooks (``jerl.mechanisms.interaction``),
+the surrogate its value and fitness (``jerl.mechanisms.surrogate.Surrogate``), the learners and EAs what their
+protocols declare (``jerl.learners.Learner``, ``jerl.ea.EA``). The step reads in the order of the release
 (see ``docs``/README for the one deliberate difference: the RL actor's exploration episode is played in the
 same batched rollout as the population's evaluation, so it uses the actor from before this generation's
 genetic soft update).
