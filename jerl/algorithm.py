@@ -236,7 +236,7 @@ class ERL:
         samples = place_rl(samples, g.rl_flat, s.rl_slot)
         use_surrogate = generation_control(k_coin, hp.theta) if sur.per_generation else jnp.bool_(False)
         use_surrogate = jnp.logical_and(use_surrogate, jnp.logical_not(g.warm))
-        pop_limit = jnp.where(g.warm, 0, jnp.where(use_surrogate, sur.play_steps(T), T))
+        pop_limit = jnp.where(g.warm, 0, jnp.where(use_surrogate, sur.play_steps, T))
         check = use_surrogate & (s.generation % max(cfg.surrogate_check_every, 1) == 0)
         return g.replace(samples=samples, use_surrogate=use_surrogate, pop_limit=pop_limit, check=check,
                          ea_state=ea_state)

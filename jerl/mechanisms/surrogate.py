@@ -40,7 +40,8 @@ class Surrogate:
     def per_individual(self) -> bool:
         return self.source != "none" and self.usage == "individual"
 
-    def play_steps(self, episode_length: int) -> int:
+    @property
+    def play_steps(self) -> int:
         """How far the population plays in a generation that uses the surrogate: H steps for the H-step form,
         none at all for a Buffer one (it reads stored states only)."""
         return self.horizon if self.form == "hstep" else 0

@@ -144,16 +144,16 @@ class SAC:
             self.critic)
         actor, opt["actor"] = adam_step(state.actor, g_actor, opt["actor"], hp.lr_actor, hp.max_grad_norm)
         log_std, opt["log_std"] = adam_step(state.log_std, g_log_std, opt["log_std"], hp.lr_actor,
-                                             hp.max_grad_norm)
+                                            hp.max_grad_norm)
         shared = state.shared
         if self.arch.has_shared:
             shared, opt["shared"] = adam_step(state.shared, g_shared, opt["shared"], hp.lr_shared,
-                                               hp.max_grad_norm)
+                                              hp.max_grad_norm)
 
         target_entropy = self.target_entropy(hp)
         t_loss, g = jax.value_and_grad(losses.temperature_loss)(state.log_alpha, logp, target_entropy)
         log_alpha, opt["log_alpha"] = adam_step(state.log_alpha, g, opt["log_alpha"], hp.lr_alpha,
-                                                 hp.max_grad_norm)
+                                                hp.max_grad_norm)
 
         state = state.replace(
             shared=shared, actor=actor, log_std=log_std, critic=critic, log_alpha=log_alpha, opt=opt,

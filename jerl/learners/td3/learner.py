@@ -151,9 +151,9 @@ class TD3:
                         (state.actor, shared), *rep_args)[0])(state.shared)
             if self.arch.has_shared:
                 new["shared"], opt["shared"] = adam_step(state.shared, g_shared, opt["shared"], hp.lr_shared,
-                                                          hp.max_grad_norm)
+                                                         hp.max_grad_norm)
             new["actor"], opt["actor"] = adam_step(state.actor, g_actor, opt["actor"], hp.lr_actor,
-                                                    hp.max_grad_norm)
+                                                   hp.max_grad_norm)
             state = state.replace(**new, opt=opt)
             state = state.replace(
                 shared_target=blend(state.shared, state.shared_target, hp.tau),
