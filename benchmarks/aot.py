@@ -59,7 +59,7 @@ def scan_loop(env_name, algo, seeds, frames, config_overrides, max_wall_s=None):
     states, wall, metrics, chunks = until_frames(chunk, states, frames, max_wall_s)
     rl = [r for r in last_active(metrics, "rl_test_return") if np.isfinite(r)] if "rl_test_return" in metrics else []
     done = int(np.asarray(states.frames).min())
-    return {"algo": algo, "seeds": seeds, "frames_per_seed": frames, "pop_size": config.pop_size, "wall_s": wall,
+    return {"algo": algo, "seeds": seeds, "frames_per_seed": frames, "pop_size": config.ea.pop_size, "wall_s": wall,
             "complete": done >= frames, "frames_per_seed_done": done,
             "wall_s_for_frames_est": wall * frames / done if done else float("nan"),
             "episode_length": erl.env.spec.episode_length, "env_batch": erl.batch_size,

@@ -252,11 +252,11 @@ def run_jerl(a) -> dict:
     options = [("backend", a.backend if a.backend != "default" else "generalized")]
     if a.episode_length != 1000:
         options.append(("episode_length", a.episode_length))
-    overrides = {"env_options": tuple(sorted(options)), "hidden": tuple(a.hidden), "critic_hidden": tuple(a.hidden),
-                 "learning_starts": a.learning_starts, "batch_size": a.batch_size, "pop_size": a.pop_size,
-                 "n_grad": a.n_grad}
+    overrides = {"env_options": tuple(sorted(options)), "learning_starts": a.learning_starts,
+                 "learner": dict(hidden=tuple(a.hidden), critic_hidden=tuple(a.hidden), batch_size=a.batch_size),
+                 "ea": dict(pop_size=a.pop_size), "interaction": dict(n_grad=a.n_grad)}
     if a.episode_length < 200:        # the (unused: surrogate none) H-step horizon must fit in an episode
-        overrides["horizon"] = a.episode_length
+        overrides["surrogate"] = dict(horizon=a.episode_length)
     config, hp = presets.make("cem-rl", a.env, frames=a.frames, **overrides)
     _, init, run_chunk = make_train(config)
     states = init(jax.random.split(jax.random.PRNGKey(a.seed), 1), stack_hparams([hp]))
@@ -270,16 +270,16 @@ def run_jerl(a) -> dict:
     ret = np.concatenate([m["rl_test_return"] for m in ms])[act]
     new = np.diff(np.concatenate([[0], cum]))
     prev = np.concatenate([[0], new[:-1]])           # jerl trains on the frames of the previous generation
-    G = config.n_grad
+    G = config.interaction.n_grad
     trained = n_upd > 0
     critic = int((G * (prev // G))[trained].sum())
     actor = int((G * prev)[trained].sum())
     frames = int(cum[-1])
     return {"frames": frames, "generations": int(act.sum()), "chunks": chunks, "wall_s": wall,
             "frames_per_s": frames / wall, "compile_s": compile_s, "critic_steps": critic, "actor_steps": actor,
-            "critic_transitions_per_step": config.batch_size,
+            "critic_transitions_per_step": config.learner.batch_size,
             "updates_per_rl_generation_mean": float(prev[trained].mean()) if trained.any() else 0.0,
-            "pop_episode_length_mean": (new / config.pop_size).tolist(),
+            "pop_episode_length_mean": (new / config.ea.pop_size).tolist(),
             "final_cem_mean_test_return": float(ret[-1]),
             "overrides": {k: (list(v) if isinstance(v, tuple) else v) for k, v in overrides.items()},
             "config": config.to_dict()}

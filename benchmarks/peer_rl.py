@@ -254,9 +254,9 @@ def run_jerl(a, rec_settings):
                      env_options=(("backend", a.backend), ("episode_length", a.episode_length)),
                      warmup_frames=a.warmup, learning_starts=min(5_000, a.warmup))
     if a.hidden:
-        overrides.update(hidden=tuple(a.hidden), critic_hidden=tuple(a.hidden))
+        overrides["learner"] = dict(hidden=tuple(a.hidden), critic_hidden=tuple(a.hidden))
     if a.episode_length < 200:    # a smoke-test episode: the (unused) surrogate horizon must fit in it
-        overrides["horizon"] = a.episode_length
+        overrides["surrogate"] = dict(horizon=a.episode_length)
     config, hp = presets.make(algo_name, a.env, **overrides)
     deviations = ["jerl's own preset, as `jerl train --env %s --algo %s --num-envs %d%s` runs it." % (
         a.env, algo_name, explorers, " --cfg restart_explorers=true" if explorers > 1 else "")]

@@ -39,7 +39,7 @@ def measure(algo, env, n_devices, runs_per_device, frames, overrides):
     n_runs = n_devices * runs_per_device
     _, s = train(config, hp, list(range(n_runs)), out_dir=None, progress=None, devices=n_devices)
     gens_after = max(s["generations"]) - config.gens_per_chunk
-    return {"devices": n_devices, "runs": n_runs, "frames_per_run": frames, "pop_size": config.pop_size,
+    return {"devices": n_devices, "runs": n_runs, "frames_per_run": frames, "pop_size": config.ea.pop_size,
             "frames_per_s": s["frames_per_s_after_first_chunk"],
             "frames_per_s_per_device": s["frames_per_s_after_first_chunk"] / n_devices,
             "frames_per_s_incl_compile": s["frames_per_s"], "wall_s": s["wall_s"],
@@ -54,7 +54,7 @@ def one_device_rows(a, overrides, result, save):
     name = {"population": "pop_size", "seeds": "seeds"}[a.axis]
     print(f"{name:>8} {'frames/s':>12} {'s / generation':>14} {'generations':>11} {'compile s':>10}", flush=True)
     for v in a.values:
-        extra = dict(overrides, pop_size=v) if a.axis == "population" else overrides
+        extra = dict(overrides, ea=dict(pop_size=v)) if a.axis == "population" else overrides
         runs = v if a.axis == "seeds" else a.runs_per_device
         row = scan_loop(a.env, a.algo, runs, a.frames, extra, a.max_wall_s)
         row.update({name: v, "frames_per_s": row["frames_per_s_total"]})

@@ -84,8 +84,8 @@ def td3_updates(env_name, algo, seeds_list, n_updates, config_overrides):
 
         def train_n(s, key):
             heads = None
-            if erl.config.use_pevfa:
-                heads = jnp.stack([erl.arch.head(s.learner.actor)] * (config.pop_size + 1))
+            if erl.config.learner.use_pevfa:
+                heads = jnp.stack([erl.arch.head(s.learner.actor)] * (config.ea.pop_size + 1))
             signals = PopulationSignals(heads=heads, ea_active=True)
             learner, _ = erl.learner.train(s.learner, s.buffer, key, n_updates, erl.rl_hparams(s.hp), signals)
             return learner.critic

@@ -34,7 +34,7 @@ def run(env_name, algo, seeds, frames, out, bins=8, **overrides):
     env = envs.make(env_name, **config.env_kwargs)
     pictures = {}
     for i, who in enumerate(("population", "rl")):
-        if who == "population" and not config.pop_size:
+        if who == "population" and not config.ea.pop_size:
             continue
         path = os.path.join(out, f"heatmap-{algo}-{env_name}-{who}.png")
         counts_heatmap(visits[i], env, path, title=f"{algo} on {env_name}: {who} ({len(seeds)} seeds)")

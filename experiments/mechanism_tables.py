@@ -41,9 +41,10 @@ from jerl.train import train  # noqa: E402
 
 MODES = {
     "parallel": {},
-    "rl_master": dict(interaction="rl_master"),
-    "ea_master": dict(interaction="ea_master", learner="td3", num_envs=0, warmup_frames=0, inject_every=0,
-                      soft_update=False, use_pevfa=False),
+    "rl_master": dict(interaction=dict(mode="rl_master")),
+    # n_grad is set to half the population once its size is known (cell_config)
+    "ea_master": dict(interaction=dict(mode="ea_master", n_grad=1, inject_every=0, soft_update=False),
+                      learner=dict(name="td3", use_pevfa=False), num_envs=0, warmup_frames=0),
 }
 EAS = {"cem": "cem", "pdga": "pdga", "bga": "bga", "vga": "ga"}
 
@@ -95,12 +96,10 @@ def cell_fields(tokens) -> tuple[dict | None, str]:
         return None, "n/a: jerl's EA-Master (CEM-RL's) improves whole actors sampled by CEM"
     if ea == "bga" and arch == "private":
         return None, "n/a: B-GA recombines the action columns of linear heads (shared architecture)"
-    fields = dict(architecture="shared" if arch == "share" else "private", ea=EAS[ea],
-                  soft_update="genetic" in tokens, surrogate="critic_hstep" if "surrogate" in tokens else "none")
-    if arch == "private":
-        fields["use_pevfa"] = False
-    fields.update(MODES[mode])
-    return fields, ""
+    learner = dict(architecture="shared") if arch == "share" else dict(architecture="private", use_pevfa=False)
+    fields = dict(learner=learner, ea=dict(name=EAS[ea]), interaction=dict(soft_update="genetic" in tokens),
+                  surrogate=dict(source="critic", form="hstep") if "surrogate" in tokens else dict(source="none"))
+    return presets.merge(fields, MODES[mode]), ""
 
 
 def cell_config(env: str, tokens, frames: int, **overrides):
@@ -108,11 +107,9 @@ def cell_config(env: str, tokens, frames: int, **overrides):
     fields, why = cell_fields(tokens)
     if fields is None:
         return None, why
-    config, hp = presets.make("evorainbow", env, frames=frames, **{**fields, **overrides})
-    if config.interaction == "ea_master":
-        config = config.replace(n_grad=max(1, config.pop_size // 2))
-    if config.ea in ("ga", "pdga", "bga") and config.pop_size < 2:
-        config = config.replace(pop_size=5)
+    config, hp = presets.make("evorainbow", env, frames=frames, **presets.merge(fields, overrides))
+    if config.interaction.mode == "ea_master":
+        config = config.replace(interaction=dict(n_grad=max(1, config.ea.pop_size // 2)))
     ERL(config)          # validates the combination (and builds the env) before any run starts
     return config, hp
 

@@ -30,16 +30,17 @@ from jerl.algorithm import ERL  # noqa: E402
 from jerl.logger import write_json  # noqa: E402
 from jerl.train import train  # noqa: E402
 
-SURROGATES = ("critic_hstep", "critic_buffer", "pevfa_hstep", "pevfa_buffer")
+SURROGATES = ("critic_hstep", "critic_buffer", "pevfa_hstep", "pevfa_buffer")      # source_form
 QUANTITIES = {"surrogate_spearman": "Spearman rho", "surrogate_abs_error": "mean |surrogate - return|"}
 
 
 def run_config(env: str, surrogate: str, frames: int, check_every: int, **overrides):
     """(Config, HParams) of one run, or (None, reason) when jerl has no such surrogate for the task."""
-    config, hp = presets.make("evorainbow", env, frames=frames, surrogate_check_every=check_every, **overrides)
-    if surrogate.startswith("pevfa") and not config.use_pevfa:
-        return None, f"n/a: jerl's PeVFA is TD3's (shared architecture); {env} runs {config.learner}"
-    config = config.replace(surrogate=surrogate)
+    config, hp = presets.make("evorainbow", env, surrogate=dict(check_every=check_every), frames=frames, **overrides)
+    if surrogate.startswith("pevfa") and not config.learner.use_pevfa:
+        return None, f"n/a: jerl's PeVFA is TD3's (shared architecture); {env} runs {config.learner.name}"
+    source, form = surrogate.split("_")
+    config = config.replace(surrogate=dict(source=source, form=form))
     ERL(config)
     return config, hp
 

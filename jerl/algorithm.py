@@ -113,17 +113,17 @@ class ERL:
         self.env = envs.make(config.env, **config.env_kwargs)
         spec = self.env.spec
         validate(config, episode_length=spec.episode_length)
-        if spec.discrete != (config.learner == "dqn"):
+        if spec.discrete != (config.learner.name == "dqn"):
             raise ValueError(f"env {config.env!r} has {'discrete' if spec.discrete else 'continuous'} actions: "
-                             f"config.learner = {config.learner!r} is not allowed (learner must be "
+                             f"config.learner.name = {config.learner.name!r} is not allowed (learner.name must be "
                              f"{'dqn' if spec.discrete else 'td3 or sac'})")
-        self.arch = make_architecture(config.architecture, spec.observation_size, spec.action_size, config.hidden,
-                                      spec.observation_shape, spec.discrete)
+        self.arch = make_architecture(config.learner.architecture, spec.observation_size, spec.action_size,
+                                      config.learner.hidden, spec.observation_shape, spec.discrete)
         self.learner = make_learner(config, self.arch)
         template = self.arch.init_genome(jax.random.PRNGKey(0))
         flat, self.unravel = population.flatten(template)
         self.genome_size = flat.shape[0]
-        self.n_pop = config.pop_size
+        self.n_pop = config.ea.pop_size
         self.n_explore = config.num_envs
         self.n_test = config.num_test_episodes
         # Goal-reaching tasks report these in ``info``; their tests then log success rates and final distances.
@@ -132,7 +132,7 @@ class ERL:
         # The EA: init / ask / tell over flat genomes (None without population).
         self.ea = make_ea(config, template, self.arch)
         # The surrogate (source, form, usage) and the interaction mode, each supplying its part of the step.
-        self.surrogate = Surrogate.from_config(config)
+        self.surrogate = Surrogate.from_config(config.surrogate)
         self.mode = make_interaction(config, self.learner, self.unravel)
         # Individual Control asks twice the population from the same distribution, then keeps the best half.
         self.cem_wide = SepCEM(self.genome_size, 2 * self.n_pop) if self.surrogate.per_individual else None
@@ -147,16 +147,12 @@ class ERL:
         rows = self.env.spec.episode_length * (self.n_pop + self.n_explore)
         if rows > config.buffer_size:
             raise ValueError(f"config.buffer_size = {config.buffer_size} is too small: one generation can store "
-                             f"up to {rows} rows (episode_length x (pop_size + num_envs))")
-
-    @property
-    def cem(self) -> SepCEM | None:
-        return self.ea if self.config.ea == "cem" else None
+                             f"up to {rows} rows (episode_length x (ea.pop_size + num_envs))")
 
     @property
     def batch_size(self) -> int:
         tests = 2 * self.n_test if self.n_pop else self.n_test
-        checks = self.n_pop if self.config.surrogate_check_every else 0
+        checks = self.n_pop if self.config.surrogate.check_every else 0
         return self.n_pop + self.n_explore + tests + checks
 
     def default_hparams(self) -> HParams:
@@ -164,7 +160,7 @@ class ERL:
 
     def rl_hparams(self, hp: HParams):
         """The hyperparameter group of this run's learner (``hp.td3``, ``hp.sac``, ...)."""
-        return getattr(hp, self.config.learner)
+        return getattr(hp, self.config.learner.name)
 
     # ---- init --------------------------------------------------------------------------------------------------
     def init(self, key, hp: HParams) -> State:
@@ -178,16 +174,9 @@ class ERL:
         narrow = self.env.spec.observation_storage
         buffer = replay_init(example, self.config.buffer_size,
                              store_as={"obs": narrow, "next_obs": narrow} if narrow else None)
-        if self.cem is not None:
-            mean, _ = population.flatten(self.arch.init_genome(k_mean))   # a randomly initialised genome
-            ea = self.cem.init(None, mean, hp.cem)
-        elif self.ea is not None:                                         # N randomly initialised genomes
-            k_pop, k_ga = jax.random.split(k_mean)
-            pop = jax.vmap(lambda k: population.flatten(self.arch.init_genome(k))[0])(
-                jax.random.split(k_pop, self.n_pop))
-            ea = self.ea.init(k_ga, pop, getattr(hp, self.ea.params_group))
-        else:
-            ea = ()
+        # The EA's first state, drawn its own way (CEM: one random genome as its mean; a GA: N of them).
+        random_genome = lambda k: population.flatten(self.arch.init_genome(k))[0]
+        ea = self.ea.start(k_mean, random_genome, getattr(hp, self.ea.params_group)) if self.n_pop else ()
         zero = jnp.zeros((), jnp.int32)
         return State(key=k_run, hp=hp, learner=learner, buffer=buffer, ea=ea, rl_slot=zero - 1,
                      champion=jnp.zeros((self.genome_size,)), has_champion=jnp.zeros((), bool),
@@ -237,7 +226,7 @@ class ERL:
         use_surrogate = generation_control(k_coin, hp.theta) if sur.per_generation else jnp.bool_(False)
         use_surrogate = jnp.logical_and(use_surrogate, jnp.logical_not(g.warm))
         pop_limit = jnp.where(g.warm, 0, jnp.where(use_surrogate, sur.play_steps, T))
-        check = use_surrogate & (s.generation % max(cfg.surrogate_check_every, 1) == 0)
+        check = use_surrogate & (s.generation % max(cfg.surrogate.check_every, 1) == 0)
         return g.replace(samples=samples, use_surrogate=use_surrogate, pop_limit=pop_limit, check=check,
                          ea_state=ea_state)
 
@@ -261,7 +250,7 @@ class ERL:
         # steps for a few dozen frames of progress. Tests are never counted or stored, so nothing else changes.
         tested = jnp.logical_not(g.warm) | (s.generation == 0)
         groups.append((jnp.tile(self._own_policy(s), (n_test, 1)), jnp.where(tested, T, 0)))
-        if N and cfg.surrogate_check_every:
+        if N and cfg.surrogate.check_every:
             groups.append((g.samples, jnp.where(g.check, T, 0)))
         flat_genomes = jnp.concatenate([genomes for genomes, _ in groups])
         limits = jnp.concatenate([jnp.full((genomes.shape[0],), lim, jnp.int32) for genomes, lim in groups])
@@ -290,7 +279,7 @@ class ERL:
             surrogate = self.surrogate.fitness(value, pop_genomes, self.rl_hparams(s.hp).gamma, traj=g.traj,
                                                buffer=s.buffer, key=k_states)
             fitness = jnp.where(g.use_surrogate, surrogate, fitness)
-            if cfg.surrogate_check_every:
+            if cfg.surrogate.check_every:
                 true = g.traj.returns[-N:]
                 quality = jax.tree.map(lambda q: jnp.where(g.check, q, jnp.nan), surrogate_quality(true, surrogate))
                 quality = {f"surrogate_{k}": v for k, v in quality.items()}
@@ -326,7 +315,7 @@ class ERL:
         if not self.n_pop:
             return g.replace(soft=jnp.bool_(False))
         guide_on = jnp.logical_not(g.warm) & jnp.logical_not(g.rl_is_elite)
-        if not self.config.soft_update:
+        if not self.config.interaction.soft_update:
             return g.replace(guide_on=guide_on, soft=jnp.bool_(False))
         soft = (s.rl_slot >= 0) & jnp.logical_not(g.rl_is_elite) & (s.hp.tau_ea > 0)
         # The actor and, for learners that keep one (TD3, DQN), its target network.
@@ -344,10 +333,10 @@ class ERL:
             losses = dict(g.master_losses)
             return g.replace(n_updates=losses.pop("n_updates"), losses=losses)
         heads = None
-        if N and cfg.use_pevfa:
+        if N and cfg.learner.use_pevfa:
             heads = jnp.concatenate([jax.vmap(self.arch.head)(g.pop_genomes), self.arch.head(g.learner.actor)[None]])
         # Elite Policy Guide: the actor also imitates this generation's elite (unless that is the RL copy).
-        guide = dict(guide=g.elite_genome, guide_on=g.guide_on) if cfg.policy_guide else {}
+        guide = dict(guide=g.elite_genome, guide_on=g.guide_on) if cfg.interaction.policy_guide else {}
         signals = PopulationSignals(heads=heads, ea_active=s.generation > 0, **guide)
         learner, losses = self.learner.train(g.learner, g.buffer, k_train, n_updates, self.rl_hparams(s.hp), signals)
         return g.replace(learner=learner, n_updates=n_updates, losses=losses)
@@ -359,7 +348,8 @@ class ERL:
         cfg, N = self.config, self.n_pop
         if not N:
             return g.replace(rl_slot=s.rl_slot)
-        inject = (cfg.inject_every > 0) & (s.generation % max(cfg.inject_every, 1) == 0)
+        every = cfg.interaction.inject_every
+        inject = (every > 0) & (s.generation % max(every, 1) == 0)
         rl_slot = self.mode.rl_slot(self.ea, g.fitness, inject)
         return g.replace(rl_slot=rl_slot)
 

@@ -52,8 +52,9 @@ def train(
         num_envs: RL exploration episodes per generation.
         gens_per_chunk: generations per compiled chunk; logging happens between chunks.
         hp: hyperparameter overrides such as theta=0.2 tau_ea=0.3 td3.gamma=0.999 cem.damp_init=1e-4.
-        cfg: structure overrides (any Config field) such as surrogate=critic_buffer policy_guide=true
-            hidden=64,64; mechanisms are switched on here (README, "Mechanisms").
+        cfg: structure overrides (any Config field, a component's as a dotted path) such as
+            surrogate.form=buffer interaction.policy_guide=true learner.hidden=64,64; mechanisms are switched on
+            here (README, "Mechanisms"; `jerl list` names every field).
         progress: show a progress bar.
         devices: split the seeds over this many devices (the first K JAX sees; with several hosts, of all hosts),
             each device running whole seeds; default: as many devices as split the seeds evenly (at most all).
@@ -70,8 +71,9 @@ def train(
         raise SystemExit("--seeds needs at least one seed (without the flag: seed 0)")
     # Every flag that shapes the run goes into the config, so that a resume compares it with the saved one (and
     # refuses a change) rather than ignoring it.
-    run_flags = {k: v for k, v in dict(frames=frames, pop_size=pop_size, num_envs=num_envs,
-                                       gens_per_chunk=gens_per_chunk, visit_bins=visit_bins).items() if v is not None}
+    run_flags = {k: v for k, v in {"frames": frames, "ea.pop_size": pop_size, "num_envs": num_envs,
+                                   "gens_per_chunk": gens_per_chunk, "visit_bins": visit_bins}.items()
+                 if v is not None}
     env_flags = {k: v for k, v in dict(backend=backend, episode_length=episode_length).items() if v is not None}
     if resume is not None:
         if out is not None and os.path.abspath(out) != os.path.abspath(resume):
@@ -95,12 +97,11 @@ def _new_run(env: str, algo: str, run_flags: dict, env_flags: dict, cfg, hp):
     from jerl import presets
     from jerl.config import replace_hparams
 
-    overrides = dict(run_flags)
+    overrides = {**run_flags, **_parse_config(cfg)}
     if env_flags:
         overrides["env_options"] = tuple(sorted(env_flags.items()))
-    overrides.update(_parse_config(cfg))
-    config, hparams = presets.make(algo, env, **overrides)
-    return config, replace_hparams(hparams, _parse_overrides(hp))
+    config, hparams = presets.make(algo, env)
+    return config.override(overrides), replace_hparams(hparams, _parse_overrides(hp))
 
 
 def _resumed_run(folder: str, run_flags: dict, env_flags: dict, cfg, hp):
@@ -112,7 +113,7 @@ def _resumed_run(folder: str, run_flags: dict, env_flags: dict, cfg, hp):
     config, hparams, saved_seeds = load_run(folder)
     given = {k: v for k, v in run_flags.items() if v is not None}
     options = {**dict(config.env_options), **env_flags}
-    config = config.replace(**{**given, **_parse_config(cfg)}, env_options=tuple(sorted(options.items())))
+    config = config.override({**given, **_parse_config(cfg), "env_options": tuple(sorted(options.items()))})
     overrides = _parse_overrides(hp)
     return config, [replace_hparams(h, overrides) for h in hparams], saved_seeds
 
@@ -124,26 +125,29 @@ def _print_summary(summary: dict, out: str) -> None:
 
 
 def list_() -> None:
-    """List the registered environments and algorithm presets."""
+    """List the registered environments, algorithm presets and config fields."""
     import envs
     from jerl import presets
+    from jerl.config import field_names
     print("envs: " + ", ".join(envs.names()))
     print("algos: " + ", ".join(presets.names()))
+    print("config fields (--cfg): " + ", ".join(field_names()))
 
 
 def _parse_config(items) -> dict:
-    """``field=value`` pairs for Config fields, each value read as its field's type."""
-    import dataclasses
-    from jerl.config import Config
-    defaults = {f.name: f.default for f in dataclasses.fields(Config)}
+    """``field=value`` pairs for Config fields (a component's as ``ea.pop_size``), each value read as its field's
+    type: ``{"ea.pop_size": 10, ...}``."""
+    from jerl.config import FLAT_FIELDS, field_default, field_names
+    names = [n for n in field_names() if n not in ("env", "algo", "env_options")]
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
-        if not sep or key not in defaults or key in ("env", "algo", "env_options"):
+        if sep and key in FLAT_FIELDS:
+            raise SystemExit(f"--cfg {item}: the field is now {FLAT_FIELDS[key]} (components' fields are dotted paths)")
+        if not sep or key not in names:
             raise SystemExit(f"--cfg expects field=value with a Config field other than env, algo, env_options "
-                             f"(use their own flags), got {item!r}; fields: "
-                             f"{', '.join(k for k in defaults if k not in ('env', 'algo', 'env_options'))}")
-        d = defaults[key]
+                             f"(use their own flags), got {item!r}; fields: {', '.join(names)}")
+        d = field_default(key)
         try:
             if isinstance(d, bool):
                 if value.lower() not in ("true", "false", "1", "0"):

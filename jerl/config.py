@@ -11,94 +11,241 @@ from typing import Any
 
 from flax import struct
 
+from jerl.component import need, need_bools, need_ints
+from jerl.ea import EAConfig
 from jerl.ea.cem import CEMParams
 from jerl.ea.ga import PROB_FIELDS as GA_PROB_FIELDS, GAParams
-from jerl.learners import LEARNERS
+from jerl.learners import LearnerConfig
 from jerl.learners.dqn.learner import DQNParams
 from jerl.learners.sac.learner import SACParams
 from jerl.learners.td3 import TD3Params
+from jerl.mechanisms.interaction import InteractionConfig
+from jerl.mechanisms.surrogate import SurrogateConfig
 
-ARCHITECTURES = ("shared", "private")
-EAS = ("cem", "ga", "bga", "pdga", "none")
-SURROGATES = ("none", "critic_hstep", "critic_buffer", "pevfa_hstep", "pevfa_buffer")
-SURROGATE_USAGES = ("generation", "individual")
-INTERACTIONS = ("parallel", "ea_master", "rl_master")
+COMPONENTS = {"learner": LearnerConfig, "ea": EAConfig, "surrogate": SurrogateConfig,
+              "interaction": InteractionConfig}
 
 
 @dataclasses.dataclass(frozen=True)
 class Config:
+    """A run's static structure: the task, the four components (each checks its own fields) and the run's own
+    sizes. Making one checks the rules between components, so an invalid Config cannot exist. A component may
+    be given as a dict of its fields (``Config(ea={"pop_size": 10})``: the rest keep their defaults; in
+    ``replace`` the rest keep this config's values)."""
     # task
     env: str = "pendulum"
     env_options: tuple = ()          # ((name, value), ...) passed to envs.make; a tuple keeps Config hashable
-    # mechanisms (static)
     algo: str = "evorainbow"         # the preset this config came from (for the record)
-    learner: str = "td3"             # the RL part: td3, sac or dqn (jerl.learners)
-    architecture: str = "shared"
-    interaction: str = "parallel"    # parallel: an RL actor learns beside the population and is injected into it
-                                     # (EvoRainbow); ea_master: no RL actor, the first n_grad individuals take
-                                     # gradient steps from one shared critic before they play (CEM-RL);
-                                     # rl_master: the population is searched around the RL actor, which holds
-                                     # the first (elite) slot every generation (Supe-RL)
-    n_grad: int = 5                  # ea_master: individuals improved by gradient each generation
-    portfolio_gammas: tuple = ()     # CERL: a portfolio of TD3 learners with these discounts sharing the buffer,
-                                     # the explorers allocated among them by UCB (jerl.learners.portfolio)
-    antithetic: bool = False         # CEM samples mirrored pairs mu +- e (CEM-RL); EvoRainbow does not
-    ea: str = "cem"
-    pop_size: int = 5
-    surrogate: str = "critic_hstep"
-    horizon: int = 200               # H of the H-step surrogate
-    surrogate_states: int = 256      # buffer states the Buffer surrogates average over
-    surrogate_check_every: int = 0   # > 0: every this many generations in which the surrogate is used, also play
-                                     # the population's full episodes (uncounted) and log the surrogate's Spearman
-                                     # rho and error against them (the paper's Figure 8)
-    soft_update: bool = True         # genetic soft update of the RL actor toward the elite
-    inject_every: int = 1            # generations between RL->population injections (0 = never)
-    use_pevfa: bool = True           # ERL-Re2's PeVFA and representation loss (shared architecture)
-    policy_guide: bool = False       # Elite Policy Guide: the RL actor also imitates the elite (td3.guide_weight)
-    surrogate_usage: str = "generation"  # generation: a coin per generation (theta); individual: ask 2N, keep
-                                         # the surrogate's best N for the real evaluation (Buffer surrogates)
-    # sizes
-    hidden: tuple = (400, 300)
-    critic_hidden: tuple = (400, 300)
-    batch_size: int = 128
-    buffer_size: int = 1_000_000
+    # the components
+    learner: LearnerConfig = LearnerConfig()
+    ea: EAConfig = EAConfig()
+    surrogate: SurrogateConfig = SurrogateConfig()
+    interaction: InteractionConfig = InteractionConfig()
+    # the RL explorers and the replay
     num_envs: int = 1                # RL explorers per generation (each plays one episode, or see below)
     restart_explorers: bool = False  # explorers start a new episode when theirs ends, so each plays exactly
                                      # episode_length frames per generation (frame-driven, as TD3/SAC/DQN are
                                      # usually run) instead of one episode (as the ERL family's RL actor does)
-    num_test_episodes: int = 10      # uncounted test episodes for the champion and for the RL actor
     warmup_frames: int = 10_000      # RL frames of uniform random actions; the population plays only after
-    learning_starts: int = 5_000     # replay size before TD3 trains
+    learning_starts: int = 5_000     # replay size before the learner trains
+    buffer_size: int = 1_000_000
+    # the run
+    num_test_episodes: int = 10      # uncounted test episodes for the champion and for the RL actor
     frames: int = 1_000_000          # stop at the first generation that reaches this many stored frames
     gens_per_chunk: int = 10         # generations per compiled chunk (logging happens between chunks)
     visit_bins: int = 0              # > 0: count where the population and RL explorers went, this many bins
                                      # per unit of length (tasks with a position: the mazes), in state.visits
 
+    def __post_init__(self):
+        for name, cls in COMPONENTS.items():
+            v = getattr(self, name)
+            if isinstance(v, dict):
+                object.__setattr__(self, name, cls().replace(**v))
+            elif not isinstance(v, cls):
+                need(False, name, v, f"a {cls.__name__} or a dict of its fields (e.g. {name}=dict("
+                     f"{dataclasses.fields(cls)[0].name}=...))")
+        _check_run(self)
+        _check_between_components(self)
+
     def replace(self, **kw) -> "Config":
+        """A copy with ``kw`` replaced; a component given as a dict updates this config's component."""
+        unknown = sorted(set(kw) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ValueError(f"unknown config field(s) {', '.join(unknown)}: {_fields_help()}")
+        kw = {k: getattr(self, k).replace(**v) if k in COMPONENTS and isinstance(v, dict) else v
+              for k, v in kw.items()}
         return dataclasses.replace(self, **kw)
+
+    def override(self, dotted: dict[str, Any]) -> "Config":
+        """A copy with ``{"ea.pop_size": 10, "surrogate.form": "buffer", "frames": 10_000}``-style overrides
+        (the CLI's ``--cfg``), all applied at once so that no half-changed config is checked."""
+        return self.replace(**_nest(dotted))
 
     @property
     def env_kwargs(self) -> dict:
         return dict(self.env_options)
 
+    @property
+    def has_population(self) -> bool:
+        return self.ea.has_population
+
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d.update({name: getattr(self, name).to_dict() for name in COMPONENTS})
         d["env_options"] = dict(self.env_options)
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "Config":
+        """From ``to_dict``'s form, or from the flat form of runs saved before the components (converted)."""
+        d = dict(d)
+        if any(k in FLAT_FIELDS for k in d) or isinstance(d.get("ea"), str):
+            d = _unflatten(d)
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
-            raise ValueError(f"unknown config field(s) {', '.join(unknown)}: fields are {', '.join(sorted(names))}")
-        d = dict(d)
-        for name in ("hidden", "critic_hidden", "portfolio_gammas"):
+            raise ValueError(f"unknown config field(s) {', '.join(unknown)}: {_fields_help()}")
+        for name, comp in COMPONENTS.items():
             if name in d:
-                d[name] = tuple(d[name])
+                d[name] = comp.from_dict(d[name])
         if "env_options" in d:
             d["env_options"] = tuple(sorted(dict(d["env_options"]).items()))
         return cls(**d)
+
+
+def field_names() -> list[str]:
+    """Every settable field, components' as dotted paths (``ea.pop_size``)."""
+    out = []
+    for f in dataclasses.fields(Config):
+        if f.name in COMPONENTS:
+            out += [f"{f.name}.{g.name}" for g in dataclasses.fields(COMPONENTS[f.name])]
+        else:
+            out.append(f.name)
+    return out
+
+
+def field_default(path: str):
+    """The default of a dotted field (for reading a ``--cfg`` value as its field's type)."""
+    head, _, tail = path.partition(".")
+    if head in COMPONENTS and tail:
+        return getattr(COMPONENTS[head](), tail)
+    return getattr(Config, head)
+
+
+def _fields_help() -> str:
+    return "fields are " + ", ".join(field_names())
+
+
+def _nest(dotted: dict) -> dict:
+    """``{"ea.pop_size": 10, "frames": 5}`` -> ``{"ea": {"pop_size": 10}, "frames": 5}``; a flat name of the
+    old layout is refused with its new path."""
+    out: dict = {}
+    for key, value in dotted.items():
+        head, dot, tail = key.partition(".")
+        if key in FLAT_FIELDS:
+            raise ValueError(f"config field {key!r} is now {FLAT_FIELDS[key]!r} (the components' fields are dotted)")
+        if dot:
+            if head not in COMPONENTS:
+                raise ValueError(f"unknown config field {key!r}: {_fields_help()}")
+            out.setdefault(head, {})[tail] = value
+        else:
+            out[key] = value
+    return out
+
+
+# The flat layout of runs saved before the components (config.json): old name -> dotted path.
+FLAT_FIELDS = {
+    "learner": "learner.name", "architecture": "learner.architecture", "use_pevfa": "learner.use_pevfa",
+    "portfolio_gammas": "learner.portfolio_gammas", "hidden": "learner.hidden",
+    "critic_hidden": "learner.critic_hidden", "batch_size": "learner.batch_size",
+    "ea": "ea.name", "pop_size": "ea.pop_size", "antithetic": "ea.antithetic",
+    "surrogate": "surrogate.source and surrogate.form", "surrogate_usage": "surrogate.usage",
+    "horizon": "surrogate.horizon", "surrogate_states": "surrogate.states",
+    "surrogate_check_every": "surrogate.check_every",
+    "interaction": "interaction.mode", "n_grad": "interaction.n_grad", "inject_every": "interaction.inject_every",
+    "soft_update": "interaction.soft_update", "policy_guide": "interaction.policy_guide",
+}
+
+
+def _unflatten(d: dict) -> dict:
+    """A saved flat config (``surrogate: "critic_hstep"``, ``pop_size: 5``) in the nested form."""
+    dotted = {}
+    for key, value in d.items():
+        if key == "surrogate" and isinstance(value, str):
+            source, _, form = value.partition("_")
+            dotted["surrogate.source"] = source
+            if form:
+                dotted["surrogate.form"] = form
+        elif key in FLAT_FIELDS and not (key in COMPONENTS and isinstance(value, dict)):
+            dotted[FLAT_FIELDS[key]] = value
+        else:
+            dotted[key] = value
+    out: dict = {}
+    for key, value in dotted.items():
+        head, dot, tail = key.partition(".")
+        if dot and head in COMPONENTS:
+            out.setdefault(head, {})[tail] = value
+        else:
+            out[key] = value
+    return out
+
+
+def _check_run(c: Config) -> None:
+    need(isinstance(c.env, str), "env", c.env, "a task name (a string)")
+    need(isinstance(c.env_options, tuple) and all(isinstance(o, tuple) and len(o) == 2 and isinstance(o[0], str)
+                                                  for o in c.env_options),
+         "env_options", c.env_options, "a tuple of (name, value) pairs")
+    need_ints(c, "", ("buffer_size", "frames", "gens_per_chunk"), 1)
+    need_ints(c, "", ("num_envs", "num_test_episodes", "warmup_frames", "learning_starts", "visit_bins"), 0)
+    need_bools(c, "", ("restart_explorers",))
+    # Learning waits for learning_starts rows in the buffer, which never holds more than buffer_size: a larger
+    # value would run to the end without a single update.
+    need(c.learning_starts <= c.buffer_size, "learning_starts", c.learning_starts,
+         f"<= buffer_size ({c.buffer_size}): the replay buffer never holds more rows, so learning would never "
+         "start")
+
+
+def _check_between_components(c: Config) -> None:
+    """The rules that tie one component to another or to the run's sizes (each component checked its own)."""
+    lc, ea, sur, mode = c.learner, c.ea, c.surrogate, c.interaction
+    need(lc.batch_size <= c.buffer_size, "learner.batch_size", lc.batch_size, f"<= buffer_size ({c.buffer_size})")
+    if sur.source != "none":
+        need(ea.has_population, "surrogate.source", sur.source, "'none' when there is no population (ea.name='none')")
+    if sur.source == "pevfa":
+        need(lc.use_pevfa, "surrogate.source", sur.source, "'critic' or 'none' unless learner.use_pevfa=True "
+             "(a PeVFA surrogate reads the PeVFA)")
+    if sur.usage == "individual":
+        need(ea.name == "cem", "surrogate.usage", sur.usage, "'generation' unless ea.name='cem' (Individual Control "
+             "samples 2N candidates from CEM's distribution)")
+    if ea.name == "pdga":
+        need(lc.name in ("td3", "sac"), "ea.name", ea.name, "not 'pdga' with discrete actions (PD-GA distils and "
+             "mutates through the policy's continuous actions): use ga, bga or cem")
+    if ea.name == "bga":
+        need(lc.architecture == "shared", "ea.name", ea.name, "not 'bga' unless learner.architecture='shared' (the "
+             "behaviour-level GA recombines the action columns of linear heads)")
+    if mode.policy_guide:
+        need(lc.name == "td3" and ea.has_population, "interaction.policy_guide", mode.policy_guide,
+             "False unless learner.name='td3' with a population")
+    if lc.portfolio_gammas:
+        for name, want in (("soft_update", False), ("policy_guide", False), ("mode", "parallel")):
+            need(getattr(mode, name) == want, f"interaction.{name}", getattr(mode, name),
+                 f"{want!r} with a learner portfolio (learner.portfolio_gammas)")
+    if mode.mode == "ea_master":
+        # CEM-RL: whole actors improved by a TD3 critic; there is no RL actor to explore.
+        for field, value, want, why in (
+                ("learner.name", lc.name, "td3", "the gradient phase is TD3's"),
+                ("learner.architecture", lc.architecture, "private", "CEM-RL improves whole actors"),
+                ("ea.name", ea.name, "cem", "CEM-RL's EA"),
+                ("num_envs", c.num_envs, 0, "there is no RL actor to explore"),
+                ("warmup_frames", c.warmup_frames, 0, "the population plays from the first frame")):
+            need(value == want, field, value, f"{want!r} with interaction.mode='ea_master' ({why})")
+        need(mode.n_grad <= ea.pop_size, "interaction.n_grad", mode.n_grad,
+             f"an integer in [1, ea.pop_size={ea.pop_size}]")
+    else:
+        need(c.num_envs >= 1, "num_envs", c.num_envs, f">= 1 with interaction.mode={mode.mode!r}")
+    if mode.mode == "rl_master":
+        need(ea.has_population, "ea.name", ea.name, "not 'none' with interaction.mode='rl_master' (the RL actor "
+             "and the individuals searched around it)")
 
 
 @struct.dataclass
@@ -165,102 +312,9 @@ def replace_hparams(hp: HParams, overrides: dict[str, Any]) -> HParams:
 
 
 def validate(config: Config, hp: HParams | None = None, episode_length: int | None = None) -> None:
-    """Check every field, naming the field, the value and what is allowed."""
-    def need(ok, field, value, allowed):
-        if not ok:
-            raise ValueError(f"config.{field} = {value!r} is not allowed: {field} must be {allowed}")
-
-    def is_int(v):
-        return isinstance(v, int) and not isinstance(v, bool)
-
-    need(isinstance(config.env, str), "env", config.env, "a task name (a string)")
-    need(config.learner in LEARNERS, "learner", config.learner, f"one of {LEARNERS}")
-    need(config.architecture in ARCHITECTURES, "architecture", config.architecture, f"one of {ARCHITECTURES}")
-    need(config.ea in EAS, "ea", config.ea, f"one of {EAS}")
-    need(config.surrogate in SURROGATES, "surrogate", config.surrogate, f"one of {SURROGATES}")
-    for name in ("batch_size", "buffer_size", "horizon", "frames", "gens_per_chunk", "surrogate_states"):
-        v = getattr(config, name)
-        need(is_int(v) and v >= 1, name, v, "an integer >= 1")
-    for name in ("num_envs", "pop_size", "num_test_episodes", "warmup_frames", "learning_starts", "inject_every",
-                 "visit_bins", "surrogate_check_every"):
-        v = getattr(config, name)
-        need(is_int(v) and v >= 0, name, v, "an integer >= 0")
-    for name in ("soft_update", "use_pevfa", "policy_guide", "restart_explorers", "antithetic"):
-        need(isinstance(getattr(config, name), bool), name, getattr(config, name), "True or False")
-    for name in ("hidden", "critic_hidden"):
-        v = getattr(config, name)
-        need(isinstance(v, tuple) and len(v) >= 1 and all(is_int(w) and w >= 1 for w in v), name, v,
-             "a non-empty tuple of integers >= 1")
-    need(isinstance(config.env_options, tuple) and all(isinstance(o, tuple) and len(o) == 2 and
-                                                       isinstance(o[0], str) for o in config.env_options),
-         "env_options", config.env_options, "a tuple of (name, value) pairs")
-    need(config.batch_size <= config.buffer_size, "batch_size", config.batch_size,
-         f"<= buffer_size ({config.buffer_size})")
-    # Learning waits for learning_starts rows in the buffer, which never holds more than buffer_size: a larger
-    # value would run to the end without a single update.
-    need(config.learning_starts <= config.buffer_size, "learning_starts", config.learning_starts,
-         f"<= buffer_size ({config.buffer_size}): the replay buffer never holds more rows, so learning would "
-         "never start")
-    if config.ea != "none":
-        need(config.pop_size >= 2, "pop_size", config.pop_size, f">= 2 with ea={config.ea!r}")
-    else:
-        need(config.pop_size == 0, "pop_size", config.pop_size, "0 when ea='none' (no population)")
-    if config.use_pevfa:
-        need(config.learner == "td3", "use_pevfa", config.use_pevfa,
-             f"False with learner={config.learner!r} (jerl's PeVFA and representation loss are TD3's)")
-        need(config.architecture == "shared", "use_pevfa", config.use_pevfa,
-             "False unless architecture='shared' (a PeVFA reads linear heads)")
-    if config.surrogate != "none":
-        need(config.pop_size >= 1, "surrogate", config.surrogate, "'none' when there is no population")
-    need(config.interaction in INTERACTIONS, "interaction", config.interaction, f"one of {INTERACTIONS}")
-    if config.interaction == "ea_master":
-        # CEM-RL: whole actors improved by a TD3 critic; there is no RL actor to explore, inject or soft-update.
-        for name, want, why in (("learner", "td3", "the gradient phase is TD3's"),
-                                ("architecture", "private", "CEM-RL improves whole actors"),
-                                ("ea", "cem", "CEM-RL's EA"), ("num_envs", 0, "there is no RL actor to explore"),
-                                ("warmup_frames", 0, "the population plays from the first frame"),
-                                ("inject_every", 0, "there is no RL actor to inject"),
-                                ("soft_update", False, "there is no RL actor to soft-update"),
-                                ("policy_guide", False, "there is no RL actor to guide")):
-            need(getattr(config, name) == want, name, getattr(config, name), f"{want!r} with interaction="
-                 f"'ea_master' ({why})")
-        need(is_int(config.n_grad) and 1 <= config.n_grad <= config.pop_size, "n_grad", config.n_grad,
-             f"an integer in [1, pop_size={config.pop_size}]")
-    else:
-        need(config.num_envs >= 1, "num_envs", config.num_envs, f">= 1 with interaction={config.interaction!r}")
-    if config.interaction == "rl_master":
-        need(config.pop_size >= 2, "pop_size", config.pop_size, ">= 2 with interaction='rl_master' (the RL "
-             "actor and the individuals searched around it)")
-    if config.ea == "pdga":
-        need(config.learner in ("td3", "sac"), "ea", config.ea, "not 'pdga' with discrete actions (PD-GA "
-             "distils and mutates through the policy's continuous actions): use ga, bga or cem")
-    if config.portfolio_gammas:
-        g = config.portfolio_gammas
-        need(isinstance(g, tuple) and len(g) >= 2 and all(isinstance(x, float) and 0 < x < 1 for x in g),
-             "portfolio_gammas", g, "() or a tuple of at least 2 discounts in (0, 1)")
-        for name, want in (("learner", "td3"), ("architecture", "private"), ("use_pevfa", False),
-                           ("soft_update", False), ("policy_guide", False), ("interaction", "parallel")):
-            need(getattr(config, name) == want, name, getattr(config, name),
-                 f"{want!r} with a learner portfolio (portfolio_gammas)")
-    if config.antithetic:
-        need(config.ea == "cem" and config.pop_size % 2 == 0, "antithetic", config.antithetic,
-             "False unless ea='cem' with an even pop_size (mirrored pairs)")
-    need(config.surrogate_usage in SURROGATE_USAGES, "surrogate_usage", config.surrogate_usage,
-         f"one of {SURROGATE_USAGES}")
-    if config.surrogate_usage == "individual":
-        need(config.ea == "cem", "surrogate_usage", config.surrogate_usage,
-             "'generation' unless ea='cem' (Individual Control samples 2N candidates from CEM's distribution)")
-        need(config.surrogate.endswith("_buffer"), "surrogate_usage", config.surrogate_usage,
-             "'generation' unless surrogate is critic_buffer or pevfa_buffer (Individual Control ranks 2N "
-             "candidates before any of them plays)")
-    if config.policy_guide:
-        need(config.learner == "td3" and config.pop_size > 0, "policy_guide", config.policy_guide,
-             "False unless learner='td3' with a population")
-    if config.surrogate.startswith("pevfa"):
-        need(config.use_pevfa, "surrogate", config.surrogate, "a critic_* surrogate unless use_pevfa=True "
-             "(a PeVFA surrogate reads the PeVFA)")
+    """What a Config cannot check alone: against its task's episode length, and the hyperparameters."""
     if episode_length is not None:
-        need(config.horizon <= episode_length, "horizon", config.horizon,
+        need(config.surrogate.horizon <= episode_length, "surrogate.horizon", config.surrogate.horizon,
              f"<= the episode length ({episode_length})")
     if hp is not None:
         validate_hparams(hp)

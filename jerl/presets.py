@@ -1,11 +1,13 @@
 """The paper's algorithms as short compositions of mechanisms, and its per-task settings as data.
 
-A preset is ``(Config fields, HParams overrides)``. Per-task numbers come from the authors' release
+A preset is ``(Config fields, HParams overrides)``: the fields as ``Config.replace`` takes them (a component as a
+dict of its own fields). Per-task numbers come from the authors' release
 (``evorainbow-spec.md``): pop 5, H 200, sigma_init 1e-3, damp_limit 1e-5; the paper's Tables 8 and 9 for the
 mazes, MinAtar and Meta-World.
 """
 from __future__ import annotations
 
+from jerl.component import Component
 from jerl.config import Config, HParams, replace_hparams
 
 # task -> (theta = P(real evaluation), noise magnitude = initial damp, tau_EA) of EvoRainbow
@@ -63,47 +65,51 @@ DEFAULT_EVORAINBOW_EXP = (1e-3, 0.1)
 # The exploration tasks: SAC is the RL part (the paper's Section 4), the RL actor is injected every 10 generations
 # (the release's setting for non-standard tasks), networks 256-256 as SAC's usual ones, H = a fifth of the episode.
 MAZE_TASKS = {
-    "trap-maze": dict(horizon=120),
-    "wall-task": dict(horizon=80),
-    "large-maze": dict(horizon=160),
-    "ant-maze": dict(horizon=200),
+    "trap-maze": dict(surrogate=dict(horizon=120)),
+    "wall-task": dict(surrogate=dict(horizon=80)),
+    "large-maze": dict(surrogate=dict(horizon=160)),
+    "ant-maze": dict(surrogate=dict(horizon=200)),
 }
-MAZE_DEFAULTS = dict(learner="sac", inject_every=10, hidden=(256, 256), critic_hidden=(256, 256), batch_size=256)
+MAZE_DEFAULTS = dict(learner=dict(name="sac", hidden=(256, 256), critic_hidden=(256, 256), batch_size=256),
+                     interaction=dict(inject_every=10))
 
 # Meta-World (the paper's manipulation tasks, episodes of 500 steps): SAC is the RL part as on the mazes (the
 # paper's Section 4), with the same injection period, networks and H = a fifth of the episode.
 MANIPULATION_TASKS = tuple(t for t in EVORAINBOW_TASKS if t.startswith("metaworld-"))
-MANIPULATION_DEFAULTS = dict(MAZE_DEFAULTS, horizon=100)
+MANIPULATION_DEFAULTS = dict(MAZE_DEFAULTS, surrogate=dict(horizon=100))
 
 # MinAtar: DQN is the RL part (MinAtar's reference network: the conv torso + 128 units is the shared
 # representation, a genome is the Q head), injection every 10 generations, the reference DQN's batch, warm-up and
 # epsilon schedule (jerl.learners.dqn); the buffer holds ERL's 1M rows.
 MINATAR_TASKS = ("breakout", "asterix", "freeway", "space-invaders")
-MINATAR_DEFAULTS = dict(learner="dqn", architecture="shared", inject_every=10, hidden=(128,), batch_size=32,
-                        warmup_frames=5_000, learning_starts=5_000, use_pevfa=False)
+MINATAR_DEFAULTS = dict(learner=dict(name="dqn", architecture="shared", hidden=(128,), batch_size=32, use_pevfa=False),
+                        interaction=dict(inject_every=10), warmup_frames=5_000, learning_starts=5_000)
 
 # Small tasks for quick runs on a CPU: narrower networks and shorter warm-up, same mechanisms.
 SMALL_TASKS = {
-    "pendulum": dict(hidden=(64, 64), critic_hidden=(64, 64), warmup_frames=2_000, learning_starts=1_000,
-                     horizon=50, num_test_episodes=4, buffer_size=100_000, frames=30_000),
-    "point": dict(hidden=(32, 32), critic_hidden=(32, 32), warmup_frames=500, learning_starts=250,
-                  horizon=10, num_test_episodes=4, buffer_size=50_000, frames=10_000),
+    "pendulum": dict(learner=dict(hidden=(64, 64), critic_hidden=(64, 64)), surrogate=dict(horizon=50),
+                     warmup_frames=2_000, learning_starts=1_000, num_test_episodes=4, buffer_size=100_000,
+                     frames=30_000),
+    "point": dict(learner=dict(hidden=(32, 32), critic_hidden=(32, 32)), surrogate=dict(horizon=10),
+                  warmup_frames=500, learning_starts=250, num_test_episodes=4, buffer_size=50_000, frames=10_000),
 }
 
 
+# Plain RL: no population, so no surrogate, no injection and no soft update.
+NO_POPULATION = dict(ea=dict(name="none", pop_size=0), surrogate=dict(source="none"),
+                     interaction=dict(soft_update=False, inject_every=0))
+
+
 def _td3(env):
-    return dict(learner="td3", architecture="private", ea="none", pop_size=0, surrogate="none", soft_update=False,
-                inject_every=0, use_pevfa=False), {}
+    return dict(NO_POPULATION, learner=dict(name="td3", architecture="private", use_pevfa=False)), {}
 
 
 def _sac(env):
-    return dict(learner="sac", architecture="private", ea="none", pop_size=0, surrogate="none", soft_update=False,
-                inject_every=0, use_pevfa=False), {}
+    return dict(NO_POPULATION, learner=dict(name="sac", architecture="private", use_pevfa=False)), {}
 
 
 def _dqn(env):
-    return dict(learner="dqn", architecture="shared", ea="none", pop_size=0, surrogate="none", soft_update=False,
-                inject_every=0, use_pevfa=False), {}
+    return dict(NO_POPULATION, learner=dict(name="dqn", architecture="shared", use_pevfa=False)), {}
 
 
 def _not_td3(env):
@@ -115,8 +121,9 @@ def _not_td3(env):
 def _evorainbow(env):
     theta, damp, tau = EVORAINBOW_TASKS.get(env, DEFAULT_EVORAINBOW)
     other = _not_td3(env)
-    return (dict(architecture="shared", ea="cem", pop_size=5, surrogate="critic_hstep", soft_update=True,
-                 use_pevfa=not other, **({} if other else {"inject_every": 1})),
+    return (dict(learner=dict(architecture="shared", use_pevfa=not other), ea=dict(name="cem", pop_size=5),
+                 surrogate=dict(source="critic", form="hstep"),
+                 interaction=dict(soft_update=True, **({} if other else {"inject_every": 1}))),
             {"theta": theta, "cem.damp_init": damp, "tau_ea": tau})
 
 
@@ -125,8 +132,9 @@ def _evorainbow_exp(env):
     hp = {"theta": 1.0, "cem.damp_init": damp, "tau_ea": tau}
     if gamma:
         hp["td3.gamma"] = gamma[0]
-    return (dict(architecture="private", ea="cem", pop_size=5, surrogate="none", soft_update=True,
-                 use_pevfa=False, **({} if _not_td3(env) else {"inject_every": 1})),
+    return (dict(learner=dict(architecture="private", use_pevfa=False), ea=dict(name="cem", pop_size=5),
+                 surrogate=dict(source="none"),
+                 interaction=dict(soft_update=True, **({} if _not_td3(env) else {"inject_every": 1}))),
             hp)
 
 
@@ -134,8 +142,8 @@ def _erl(env):
     # ERL (Khadka & Tumer 2018): vanilla GA (SSNE) over whole actors, the RL actor copied into the population
     # every 10 generations, shared replay, real evaluation. The original uses DDPG; jerl's ERL uses TD3, as the
     # paper's ERL-family comparisons do for locomotion.
-    return dict(architecture="private", ea="ga", pop_size=10, surrogate="none", soft_update=False,
-                inject_every=10, use_pevfa=False), {}
+    return dict(learner=dict(architecture="private", use_pevfa=False), ea=dict(name="ga", pop_size=10),
+                surrogate=dict(source="none"), interaction=dict(soft_update=False, inject_every=10)), {}
 
 
 def _cerl(env):
@@ -144,8 +152,10 @@ def _cerl(env):
     # each learner one update per frame; a vanilla GA over whole actors (pop 10) receives the best learner's actor
     # every 5 generations (CERL migrates all four); batch 256. Its code's GA numbers differ from ERL's (2 elites,
     # 30% of rows crossed, 5% of weights mutated): jerl uses its vanilla GA.
-    return (dict(architecture="private", ea="ga", pop_size=10, surrogate="none", soft_update=False, inject_every=5,
-                 use_pevfa=False, num_envs=10, batch_size=256, portfolio_gammas=(0.9, 0.99, 0.997, 0.9995)), {})
+    return (dict(learner=dict(architecture="private", use_pevfa=False, batch_size=256,
+                              portfolio_gammas=(0.9, 0.99, 0.997, 0.9995)),
+                 ea=dict(name="ga", pop_size=10), surrogate=dict(source="none"),
+                 interaction=dict(soft_update=False, inject_every=5), num_envs=10), {})
 
 
 def _pderl(env):
@@ -154,16 +164,16 @@ def _pderl(env):
     # RL actor copied into the population every generation on Hopper, Ant and Walker2d and every 10 elsewhere.
     # TD3 is the RL part (PDERL's code uses DDPG), as in jerl's ERL.
     sync = 1 if env in ("ant", "hopper", "walker2d") else 10
-    return (dict(architecture="private", ea="pdga", pop_size=10, surrogate="none", soft_update=False,
-                 inject_every=sync, use_pevfa=False),
+    return (dict(learner=dict(architecture="private", use_pevfa=False), ea=dict(name="pdga", pop_size=10),
+                 surrogate=dict(source="none"), interaction=dict(soft_update=False, inject_every=sync)),
             {"ga.crossover_prob": 0.0, "ga.mutation_prob": 0.9, "ga.proximal_mag": 0.05})
 
 
 def _erl_re2(env):
     # ERL-Re2 (Li et al. 2023): shared representation + linear heads, behaviour-level GA (crossover prob 0,
     # mutation prob 0.9), PeVFA H-step surrogate with P(real) = 0.5, no genetic soft update (the spec's summary).
-    return (dict(architecture="shared", ea="bga", pop_size=5, surrogate="pevfa_hstep", soft_update=False,
-                 inject_every=1, use_pevfa=True),
+    return (dict(learner=dict(architecture="shared", use_pevfa=True), ea=dict(name="bga", pop_size=5),
+                 surrogate=dict(source="pevfa", form="hstep"), interaction=dict(soft_update=False, inject_every=1)),
             {"theta": 0.5, "ga.crossover_prob": 0.0, "ga.mutation_prob": 0.9})
 
 
@@ -173,10 +183,10 @@ def _cem_rl(env):
     # critic), sigma_init 1e-3, damp 1e-3 decaying to 1e-5, batch 100, gradient steps once 10,000 frames are
     # stored. Its networks are jerl's private actor and twin critic (400-300, LayerNorm). Unlike jerl's other
     # learners CEM-RL clips no gradient norm. Its reported score, the CEM mean's test return, is rl_test_return.
-    return (dict(interaction="ea_master", learner="td3", architecture="private", ea="cem", pop_size=10, n_grad=5,
-                 antithetic=True, num_envs=0, warmup_frames=0, batch_size=100, surrogate="none", soft_update=False,
-                 inject_every=0, use_pevfa=False,
-                 learning_starts=SMALL_TASKS.get(env, {}).get("learning_starts", 10_000)),
+    return (dict(interaction=dict(mode="ea_master", n_grad=5, soft_update=False, inject_every=0),
+                 learner=dict(name="td3", architecture="private", batch_size=100, use_pevfa=False),
+                 ea=dict(name="cem", pop_size=10, antithetic=True), surrogate=dict(source="none"),
+                 num_envs=0, warmup_frames=0, learning_starts=SMALL_TASKS.get(env, {}).get("learning_starts", 10_000)),
             {"cem.sigma_init": 1e-3, "cem.damp_init": 1e-3, "cem.damp_limit": 1e-5, "td3.max_grad_norm": 1e9})
 
 
@@ -190,9 +200,9 @@ def _pgps(env):
     # the population mean (here a fixed td3.guide_weight whenever the elite is not the RL copy); its surrogate
     # scores 300 candidates and keeps the elite, two top-Q and two random ones, from 150k frames on; ELU networks
     # with weight decay, CEM elitism and an adaptive episode cap.
-    return (dict(architecture="private", ea="cem", pop_size=6, surrogate="critic_buffer", surrogate_usage="individual",
-                 surrogate_states=32, policy_guide=True, soft_update=False, inject_every=1, use_pevfa=False,
-                 batch_size=256),
+    return (dict(learner=dict(architecture="private", use_pevfa=False, batch_size=256), ea=dict(name="cem", pop_size=6),
+                 surrogate=dict(source="critic", form="buffer", usage="individual", states=32),
+                 interaction=dict(policy_guide=True, soft_update=False, inject_every=1)),
             {"cem.sigma_init": 7.5e-3, "td3.lr_actor": 2e-3})
 
 
@@ -201,8 +211,9 @@ def _supe_rl(env):
     # generation a population is searched around the RL actor, which holds the first (elite) slot, and the actor
     # is soft-updated toward the best individual when that is not the actor itself (the genetic soft update,
     # tau_EA 0.3 from the paper's grid). The paper's interaction-mode study runs it with the vanilla GA, as here.
-    return (dict(interaction="rl_master", architecture="private", ea="ga", pop_size=10, surrogate="none",
-                 soft_update=True, inject_every=1, use_pevfa=False), {"tau_ea": 0.3})
+    return (dict(interaction=dict(mode="rl_master", soft_update=True, inject_every=1),
+                 learner=dict(architecture="private", use_pevfa=False), ea=dict(name="ga", pop_size=10),
+                 surrogate=dict(source="none")), {"tau_ea": 0.3})
 
 
 PRESETS = {
@@ -226,15 +237,30 @@ def names() -> list[str]:
 
 
 def make(algo: str, env: str, **config_overrides) -> tuple[Config, HParams]:
-    """The preset ``algo`` on task ``env``; ``config_overrides`` replace Config fields afterwards."""
+    """The preset ``algo`` on task ``env``; ``config_overrides`` replace Config fields afterwards, as
+    ``Config.replace`` takes them (``ea=dict(pop_size=10)`` changes the EA's size and keeps the preset's EA)."""
     if algo not in PRESETS:
         raise ValueError(f"unknown algo {algo!r}: algo must be one of {', '.join(names())}")
     fields, hp_overrides = PRESETS[algo](env)
-    family = {**MAZE_DEFAULTS, **MAZE_TASKS[env]} if env in MAZE_TASKS else {}
+    family = merge(MAZE_DEFAULTS, MAZE_TASKS[env]) if env in MAZE_TASKS else {}
     if env in MANIPULATION_TASKS:
-        family = dict(MANIPULATION_DEFAULTS)
+        family = MANIPULATION_DEFAULTS
     if env in MINATAR_TASKS:
-        family = dict(MINATAR_DEFAULTS)
-    fields = {**SMALL_TASKS.get(env, {}), **family, **fields, **config_overrides}
+        family = MINATAR_DEFAULTS
+    fields = merge(SMALL_TASKS.get(env, {}), family, fields, config_overrides)
+    # One Config from all of it at once: the parts may disagree until the last is applied.
     config = Config(env=env, algo=algo, **fields)
     return config, replace_hparams(HParams(), hp_overrides)
+
+
+def merge(*layers: dict) -> dict:
+    """Later layers win; a component's dict merges field by field (a component object replaces it whole)."""
+    out: dict = {}
+    for layer in layers:
+        for k, v in layer.items():
+            if isinstance(v, dict) and isinstance(out.get(k), dict):
+                v = {**out[k], **v}
+            elif isinstance(v, dict) and isinstance(out.get(k), Component):
+                v = out[k].replace(**v)
+            out[k] = v
+    return out

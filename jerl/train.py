@@ -236,7 +236,10 @@ def _train(c: "_Call", hps: list[HParams], settings: dict, resume: bool):
         ckpt_dir = os.path.join(c.out_dir, "checkpoints")
         if resume:
             with open(os.path.join(c.out_dir, "config.json")) as f:
-                _check_same_run(json.load(f), record)
+                saved = json.load(f)
+            # A run saved in the flat layout before the component configs compares in today's form.
+            saved["config"] = Config.from_dict(saved["config"]).to_dict()
+            _check_same_run(saved, record)
             if os.path.exists(os.path.join(c.out_dir, "final.json")):
                 return _finished(c.out_dir, Checkpointer(ckpt_dir), abstract, c.main_process, c.progress)
         elif os.path.isdir(ckpt_dir) and os.listdir(ckpt_dir):

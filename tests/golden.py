@@ -27,18 +27,20 @@ from jerl.train import make_train, stack_hparams  # noqa: E402
 
 PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "golden-metrics.json")
 GENERATIONS = 6
-_SMALL = dict(hidden=(16, 16), critic_hidden=(16, 16), batch_size=16, buffer_size=4_000, warmup_frames=100,
-              learning_starts=100, horizon=10, num_test_episodes=2, gens_per_chunk=GENERATIONS)
+_SMALL = dict(learner=dict(hidden=(16, 16), critic_hidden=(16, 16), batch_size=16), surrogate=dict(horizon=10),
+              buffer_size=4_000, warmup_frames=100, learning_starts=100, num_test_episodes=2,
+              gens_per_chunk=GENERATIONS)
+_MINATAR_NET = dict(hidden=(8,), critic_hidden=(16, 16), batch_size=8)
 # name -> (preset, task, Config overrides)
 CASES = {
     **{f"{algo}-point": (algo, "point", _SMALL) for algo in presets.names() if algo not in ("dqn", "cem-rl")},
     "cem-rl-point": ("cem-rl", "point", dict(_SMALL, warmup_frames=0)),   # EA-Master plays from frame 0
-    "evorainbow-pendulum": ("evorainbow", "pendulum", dict(_SMALL, horizon=20)),
-    "dqn-breakout": ("dqn", "breakout", dict(_SMALL, hidden=(8,), batch_size=8, warmup_frames=40,
-                                               learning_starts=20, horizon=5, env_options=(("episode_length", 40),))),
-    "evorainbow-breakout": ("evorainbow", "breakout", dict(_SMALL, hidden=(8,), batch_size=8, warmup_frames=40,
-                                                           learning_starts=20, horizon=5, pop_size=3,
-                                                           env_options=(("episode_length", 40),))),
+    "evorainbow-pendulum": ("evorainbow", "pendulum", dict(_SMALL, surrogate=dict(horizon=20))),
+    "dqn-breakout": ("dqn", "breakout", dict(_SMALL, learner=_MINATAR_NET, surrogate=dict(horizon=5), warmup_frames=40,
+                                             learning_starts=20, env_options=(("episode_length", 40),))),
+    "evorainbow-breakout": ("evorainbow", "breakout", dict(_SMALL, learner=_MINATAR_NET, ea=dict(pop_size=3),
+                                                           surrogate=dict(horizon=5), warmup_frames=40,
+                                                           learning_starts=20, env_options=(("episode_length", 40),))),
 }
 
 

@@ -80,7 +80,7 @@ def expected_samples(algo, s):
     """The population a generation plays from state ``s``: the EA's ask (recomputed with the step's key split)
     with the slot of last generation's injection holding the RL actor's flat genome. Returned as (ask, played)."""
     _, k_ask, _, _, _ = jax.random.split(s.key, 5)
-    raw = np.asarray(algo.cem.ask(k_ask, s.ea))
+    raw = np.asarray(algo.ea.ask(k_ask, s.ea))
     played = raw.copy()
     if int(s.rl_slot) >= 0:
         played[int(s.rl_slot)] = np.asarray(population.flatten(s.learner.actor)[0])
@@ -114,14 +114,14 @@ class Compiled:
         return states, metrics
 
 
-POINT_KW = dict(pop_size=5, num_test_episodes=2)     # otherwise the preset's small settings for point
+POINT_KW = dict(ea=dict(pop_size=5), num_test_episodes=2)     # otherwise the preset's small settings for point
 POINT_GENS = 20                                       # warm-up (500 frames) ends after generation 9
 
 
 @pytest.fixture(scope="module")
 def point():
     config, hp = presets.make("evorainbow", "point", **POINT_KW)
-    assert config.warmup_frames == 500 and config.horizon == 10 and config.hidden == (32, 32)
+    assert config.warmup_frames == 500 and config.surrogate.horizon == 10 and config.learner.hidden == (32, 32)
     return Compiled(config, hp)
 
 
@@ -146,9 +146,10 @@ def counter(counter_registered):
     # is used), so the generations before it check the soft update exactly, a run trains for at most 160
     # iterations in 12 generations (see the vmap tests for why that matters), and in one vmapped batch some runs
     # train while others do not.
-    config, hp = presets.make("evorainbow", COUNTER, pop_size=3, hidden=(8, 8), critic_hidden=(8, 8), horizon=5,
-                              warmup_frames=2 * COUNTER_T, learning_starts=700, num_test_episodes=2,
-                              buffer_size=2_000, batch_size=16)
+    config, hp = presets.make("evorainbow", COUNTER,
+                              learner=dict(hidden=(8, 8), critic_hidden=(8, 8), batch_size=16), ea=dict(pop_size=3),
+                              surrogate=dict(horizon=5), warmup_frames=2 * COUNTER_T, learning_starts=700,
+                              num_test_episodes=2, buffer_size=2_000)
     return Compiled(config, hp)
 
 
@@ -181,7 +182,7 @@ def test_step_traces_once(point, point_run):
 def test_frames_warmup_and_surrogate_budget(point, point_run):
     states, metrics = point_run
     cfg = point.config
-    N, H, T = cfg.pop_size, cfg.horizon, point.algo.env.spec.episode_length
+    N, H, T = cfg.ea.pop_size, cfg.surrogate.horizon, point.algo.env.spec.episode_length
     seen = {"warm": 0, "surrogate": 0, "real": 0}
     for g, m in enumerate(metrics):
         s, s1 = states[g], states[g + 1]
@@ -245,7 +246,7 @@ def test_injection_slot_and_cem_sees_rl_copy(point, point_run):
         # the population that was played: its elite is the champion, and CEM's update was computed from it
         # (the ask is recomputed outside the step's program, so it may differ from it in the last bit)
         np.testing.assert_allclose(np.asarray(s1.champion), played[int(m["elite"])], rtol=1e-6, atol=1e-8)
-        told = algo.cem.tell(None, jnp.asarray(played), jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
+        told = algo.ea.tell(None, jnp.asarray(played), jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
         np.testing.assert_allclose(told.mean, s1.ea.mean, rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(told.var, s1.ea.var, rtol=1e-6, atol=1e-9)
         if g == 0:
@@ -260,10 +261,10 @@ def test_injection_slot_and_cem_sees_rl_copy(point, point_run):
             rl_elite_gens += 1
             np.testing.assert_array_equal(np.asarray(s1.champion), rl_flat)
         # ... and when it is a parent, CEM's update differs from the one the raw ask would have given
-        parents = np.argsort(-np.asarray(m["fitness"]), kind="stable")[: algo.cem.parents]
+        parents = np.argsort(-np.asarray(m["fitness"]), kind="stable")[: algo.ea.parents]
         if slot in parents:
             rl_parent_gens += 1
-            raw_told = algo.cem.tell(None, jnp.asarray(raw), jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
+            raw_told = algo.ea.tell(None, jnp.asarray(raw), jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
             assert not np.allclose(raw_told.mean, s1.ea.mean, rtol=1e-6, atol=1e-7)
     assert rl_parent_gens > 0 and rl_elite_gens > 0
 
@@ -303,7 +304,7 @@ def counter_run(counter):
 def test_counter_exact_frames_fitness_and_tests(counter, counter_run):
     states, metrics = counter_run
     algo, cfg = counter.algo, counter.config
-    N, H, T, E = cfg.pop_size, cfg.horizon, COUNTER_T, cfg.num_envs
+    N, H, T, E = cfg.ea.pop_size, cfg.surrogate.horizon, COUNTER_T, cfg.num_envs
     gamma = float(counter.hp.td3.gamma)
     window = sum(gamma ** t * (1.0 + 0.1 * t) for t in range(H))
     s_h = CounterTask.obs_at(H)
@@ -490,13 +491,13 @@ def test_evorainbow_learns_point(point):
 
 def test_evorainbow_exp_learns_point():
     config, hp = presets.make("evorainbow-exp", "point", num_test_episodes=2)
-    assert config.architecture == "private" and config.surrogate == "none" and float(hp.theta) == 1.0
+    assert config.learner.architecture == "private" and config.surrogate.source == "none" and float(hp.theta) == 1.0
     assert_learns(Compiled(config, hp), "evorainbow-exp")
 
 
 def test_evorainbow_exp_with_sac_learns_point():
     # SAC as the RL part (the mazes' learner): the same step, with the learner protocol's SAC behind it.
-    config, hp = presets.make("evorainbow-exp", "point", num_test_episodes=2, learner="sac")
+    config, hp = presets.make("evorainbow-exp", "point", learner=dict(name="sac"), num_test_episodes=2)
     compiled = Compiled(config, hp)
     assert not hasattr(compiled.init(jax.random.PRNGKey(0), hp).learner, "actor_target")
     assert_learns(compiled, "evorainbow-exp + SAC", rl_above_zero=False)
@@ -504,9 +505,11 @@ def test_evorainbow_exp_with_sac_learns_point():
 
 def test_visit_counts_cover_every_stored_step_and_no_wall():
     import envs as envs_
-    config, hp = presets.make("evorainbow-exp", "trap-maze", frames=1, visit_bins=2, hidden=(8, 8),
-                              critic_hidden=(8, 8), batch_size=16, env_options=(("episode_length", 30),), horizon=5,
-                              warmup_frames=60, learning_starts=30, num_test_episodes=1, buffer_size=2_000)
+    config, hp = presets.make("evorainbow-exp", "trap-maze",
+                              learner=dict(hidden=(8, 8), critic_hidden=(8, 8), batch_size=16),
+                              surrogate=dict(horizon=5), frames=1, visit_bins=2,
+                              env_options=(("episode_length", 30),), warmup_frames=60, learning_starts=30,
+                              num_test_episodes=1, buffer_size=2_000)
     compiled = Compiled(config, hp)
     s = compiled.init(jax.random.PRNGKey(0), hp)
     for _ in range(4):       # two warm-up generations (RL only), then the population plays too
@@ -527,9 +530,9 @@ def test_visit_counts_cover_every_stored_step_and_no_wall():
 
 def test_discrete_evorainbow_on_minatar_runs_vmapped_with_integer_actions():
     # The discrete EvoRainbow: conv torso shared, Q heads as genomes, CEM over heads, DQN as the RL part.
-    config, hp = presets.make("evorainbow", "breakout", hidden=(8,), batch_size=8, horizon=5, warmup_frames=40,
-                              learning_starts=20, num_test_episodes=1, buffer_size=2_000, pop_size=3,
-                              env_options=(("episode_length", 40),))
+    config, hp = presets.make("evorainbow", "breakout", learner=dict(hidden=(8,), batch_size=8), ea=dict(pop_size=3),
+                              surrogate=dict(horizon=5), warmup_frames=40, learning_starts=20, num_test_episodes=1,
+                              buffer_size=2_000, env_options=(("episode_length", 40),))
     hp = hp.replace(theta=jnp.float32(0.0))              # always the surrogate once warm-up is over
     algo = ERL(config)
     assert algo.arch.discrete and algo.arch.obs_shape == (10, 10, 4) and algo.genome_size == 9 * 6
@@ -552,17 +555,18 @@ def test_discrete_evorainbow_on_minatar_runs_vmapped_with_integer_actions():
     assert m["used_surrogate"].any() and np.isfinite(m["fitness"]).all()     # once a seed's warm-up is over
     assert int(np.min(s.learner.updates)) > 0 and np.isfinite(m["q_loss"]).all()
     assert not np.allclose(np.asarray(before), np.asarray(s.learner.actor))
-    with pytest.raises(ValueError, match="learner must be dqn"):
+    with pytest.raises(ValueError, match="learner.name must be dqn"):
         ERL(presets.make("td3", "breakout")[0])
 
 
 def test_discrete_evorainbow_exp_evolves_whole_q_networks_on_minatar():
     # EvoRainbow-Exp on MinAtar: nothing shared, each genome a whole Q-network (conv + dense + head), CEM over the
     # flattened network, DQN training the RL one; its injection and soft update move whole networks.
-    config, hp = presets.make("evorainbow-exp", "breakout", hidden=(8,), batch_size=8, warmup_frames=40, horizon=5,
-                              learning_starts=20, num_test_episodes=1, buffer_size=2_000, pop_size=3,
-                              env_options=(("episode_length", 40),))
-    assert config.architecture == "private" and config.learner == "dqn" and config.inject_every == 10
+    config, hp = presets.make("evorainbow-exp", "breakout", learner=dict(hidden=(8,), batch_size=8),
+                              ea=dict(pop_size=3), surrogate=dict(horizon=5), warmup_frames=40, learning_starts=20,
+                              num_test_episodes=1, buffer_size=2_000, env_options=(("episode_length", 40),))
+    assert config.learner.architecture == "private" and config.learner.name == "dqn"
+    assert config.interaction.inject_every == 10
     algo = ERL(config)
     conv = 3 * 3 * 4 * 16 + 16
     assert algo.genome_size == conv + (8 * 8 * 16 + 1) * 8 + 9 * 6          # conv, dense 128->8 here, head
@@ -584,12 +588,12 @@ def test_discrete_evorainbow_exp_evolves_whole_q_networks_on_minatar():
 
 
 def _warm_point(**kw):
-    config, hp = presets.make("evorainbow", "point", pop_size=5, num_test_episodes=2, **kw)
+    config, hp = presets.make("evorainbow", "point", ea=dict(pop_size=5), num_test_episodes=2, **kw)
     return config, hp
 
 
 def test_experience_filter_stores_only_the_best_individuals_but_counts_every_frame():
-    config, hp = _warm_point(surrogate="none")
+    config, hp = _warm_point(surrogate=dict(source="none"))
     hp = hp.replace(keep_fraction=jnp.float32(0.4), theta=jnp.float32(1.0))
     compiled = Compiled(config, hp)
     s = compiled.init(jax.random.PRNGKey(1), hp)
@@ -605,7 +609,7 @@ def test_experience_filter_stores_only_the_best_individuals_but_counts_every_fra
 
 
 def test_critic_buffer_surrogate_plays_no_population_steps_and_is_checked_against_real_returns():
-    config, hp = _warm_point(surrogate="critic_buffer", surrogate_states=32, surrogate_check_every=1)
+    config, hp = _warm_point(surrogate=dict(source="critic", form="buffer", states=32, check_every=1))
     hp = hp.replace(theta=jnp.float32(0.0))                 # always the surrogate after warm-up
     compiled = Compiled(config, hp)
     assert compiled.algo.batch_size == 5 + 1 + 2 + 2 + 5
@@ -628,8 +632,8 @@ def test_critic_buffer_surrogate_plays_no_population_steps_and_is_checked_agains
 
 def test_pevfa_surrogate_needs_the_pevfa():
     with pytest.raises(ValueError, match="use_pevfa"):
-        ERL(presets.make("evorainbow-exp", "point", surrogate="pevfa_hstep")[0])
-    config, hp = _warm_point(surrogate="pevfa_hstep")
+        ERL(presets.make("evorainbow-exp", "point", surrogate=dict(source="pevfa", form="hstep"))[0])
+    config, hp = _warm_point(surrogate=dict(source="pevfa", form="hstep"))
     compiled = Compiled(config, hp.replace(theta=jnp.float32(0.0)))
     s = compiled.init(jax.random.PRNGKey(3), compiled.hp)
     for _ in range(12):
@@ -638,7 +642,7 @@ def test_pevfa_surrogate_needs_the_pevfa():
 
 
 def test_individual_control_keeps_the_surrogates_best_half_for_the_real_evaluation():
-    config, hp = _warm_point(surrogate="critic_buffer", surrogate_usage="individual", surrogate_states=32)
+    config, hp = _warm_point(surrogate=dict(source="critic", form="buffer", usage="individual", states=32))
     compiled = Compiled(config, hp)
     algo = compiled.algo
     s = compiled.init(jax.random.PRNGKey(4), hp)
@@ -655,16 +659,16 @@ def test_individual_control_keeps_the_surrogates_best_half_for_the_real_evaluati
     expected = candidates[np.argsort(-np.asarray(q), kind="stable")[:5]]
     expected = place_rl(expected, population.flatten(s.learner.actor)[0], s.rl_slot)
     nxt, m = compiled.step(s)
-    want = algo.cem.tell(None, expected, jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
+    want = algo.ea.tell(None, expected, jnp.asarray(m["fitness"]), s.ea, s.hp.cem)
     np.testing.assert_allclose(np.asarray(nxt.ea.mean), np.asarray(want.mean), rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(np.asarray(nxt.ea.var), np.asarray(want.var), rtol=1e-4, atol=1e-9)
-    with pytest.raises(ValueError, match="surrogate_usage"):
-        ERL(presets.make("evorainbow", "point", surrogate_usage="individual")[0])   # H-step cannot rank 2N
+    with pytest.raises(ValueError, match="surrogate.usage"):
+        ERL(presets.make("evorainbow", "point", surrogate=dict(usage="individual"))[0])   # H-step cannot rank 2N
 
 
 def test_elite_policy_guide_pulls_the_actor_toward_the_elite():
     from jerl.learners.td3 import losses as td3_losses
-    config, hp = _warm_point(policy_guide=True, soft_update=False)
+    config, hp = _warm_point(interaction=dict(policy_guide=True, soft_update=False))
     algo = ERL(config)
     s = algo.init(jax.random.PRNGKey(5), hp)
     obs = jax.random.normal(jax.random.PRNGKey(6), (64, algo.env.spec.observation_size))
@@ -683,7 +687,7 @@ def test_elite_policy_guide_pulls_the_actor_toward_the_elite():
         s, m = compiled.step(s)
     assert np.isfinite(float(m["actor_loss"])) and int(s.learner.updates) > 0
     with pytest.raises(ValueError, match="policy_guide"):
-        ERL(presets.make("td3", "point", policy_guide=True)[0])
+        ERL(presets.make("td3", "point", interaction=dict(policy_guide=True))[0])
 
 
 @pytest.mark.parametrize("algo_name", ["erl", "erl-re2"])
@@ -700,7 +704,7 @@ def test_ga_presets_keep_their_elite_and_inject_into_a_non_elite_slot(algo_name)
             # the GA's elite survives unchanged into slot 0 of the next population
             np.testing.assert_array_equal(np.asarray(algo.ea.ask(None, nxt.ea))[0], np.asarray(samples[best]))
             if int(nxt.rl_slot) >= 0:
-                assert int(nxt.rl_slot) == config.pop_size - 1
+                assert int(nxt.rl_slot) == config.ea.pop_size - 1
         s = nxt
     assert int(s.learner.updates) > 0 and int(s.generation) == 14
     step = jax.jit(jax.vmap(algo.step))
@@ -709,8 +713,8 @@ def test_ga_presets_keep_their_elite_and_inject_into_a_non_elite_slot(algo_name)
     states, m = step(states)
     assert np.asarray(m["generation"]).tolist() == [0, 0]
     with pytest.raises(ValueError, match="bga"):
-        ERL(presets.make("erl-re2", "point", architecture="private", use_pevfa=False,
-                         surrogate="none")[0])
+        ERL(presets.make("erl-re2", "point", learner=dict(architecture="private", use_pevfa=False),
+                         surrogate=dict(source="none"))[0])
 
 
 def test_an_inactive_generation_plays_and_trains_nothing(point, point_run):
@@ -727,17 +731,18 @@ def test_ea_master_improves_the_first_n_grad_samples_before_they_play():
     TD3.improve with the previous generation's frame count (critic steps = frames // 2, actor steps = frames),
     are what CEM is told about; the learner keeps the critic trained along the way."""
     G = 2
-    config, hp = presets.make("cem-rl", "point", pop_size=4, n_grad=G, num_test_episodes=2, learning_starts=100)
+    config, hp = presets.make("cem-rl", "point", ea=dict(pop_size=4), interaction=dict(n_grad=G),
+                              num_test_episodes=2, learning_starts=100)
     compiled = Compiled(config, hp)
     algo = compiled.algo
-    assert algo.batch_size == 4 + 0 + 2 + 2 and algo.cem.antithetic
+    assert algo.batch_size == 4 + 0 + 2 + 2 and algo.ea.antithetic
     s0 = compiled.init(jax.random.PRNGKey(3), hp)
     s1, m1 = compiled.step(s0)                  # empty buffer: no gradient phase, the population plays at once
     assert int(m1["n_updates"]) == 0 and int(s1.last_frames) == int(m1["frames"]) == 4 * 50
     s2, m2 = compiled.step(s1)
 
     _, k_ask, _, _, k_train, _ = jax.random.split(s1.key, 6)
-    raw = algo.cem.ask(k_ask, s1.ea)
+    raw = algo.ea.ask(k_ask, s1.ea)
     frames = int(s1.last_frames)
     improve = jax.jit(algo.learner.improve)
     learner, better = s1.learner, []
@@ -747,15 +752,16 @@ def test_ea_master_improves_the_first_n_grad_samples_before_they_play():
         better.append(population.flatten(genome)[0])
     played = raw.at[:G].set(jnp.stack(better))
     assert float(jnp.abs(played[:G] - raw[:G]).max()) > 1e-3
-    leaves_close(s2.ea, algo.cem.tell(None, played, jnp.asarray(m2["fitness"]), s1.ea, hp.cem), tol=1e-4)
+    leaves_close(s2.ea, algo.ea.tell(None, played, jnp.asarray(m2["fitness"]), s1.ea, hp.cem), tol=1e-4)
     leaves_close(s2.learner.critic, learner.critic, tol=1e-4)
     assert int(m2["n_updates"]) == G * (frames // G + frames)
     assert np.isfinite(float(m2["rl_test_return"]))           # the CEM mean's test
 
 
-@pytest.mark.parametrize("override,field", [(dict(num_envs=1), "num_envs"), (dict(n_grad=11), "n_grad"),
-                                            (dict(architecture="shared"), "architecture"),
-                                            (dict(interaction="rl-first"), "interaction")])
+@pytest.mark.parametrize("override,field", [(dict(num_envs=1), "num_envs"),
+                                            (dict(interaction=dict(n_grad=11)), "interaction.n_grad"),
+                                            (dict(learner=dict(architecture="shared")), "learner.architecture"),
+                                            (dict(interaction=dict(mode="rl-first")), "interaction.mode")])
 def test_ea_master_refuses_what_it_cannot_mean(override, field):
     with pytest.raises(ValueError, match=field):
         ERL(presets.make("cem-rl", "point", **override)[0])
@@ -765,7 +771,7 @@ def test_ea_master_refuses_what_it_cannot_mean(override, field):
 def test_rl_master_samples_around_the_rl_actor_which_holds_the_first_slot():
     """After warm-up, RL-Master's CEM is recentred on the RL actor before it asks, the actor plays in slot 0 and
     CEM is told from the recentred state; the actor is soft-updated only when someone else was the elite."""
-    config, hp = _warm_point(interaction="rl_master")
+    config, hp = _warm_point(interaction=dict(mode="rl_master"))
     compiled = Compiled(config, hp)
     algo = compiled.algo
     s = compiled.init(jax.random.PRNGKey(4), hp)
@@ -778,8 +784,8 @@ def test_rl_master_samples_around_the_rl_actor_which_holds_the_first_slot():
             rl_flat = population.flatten(s.learner.actor)[0]
             _, k_ask, _, _, _, _ = jax.random.split(s.key, 6)
             recentred = s.ea.replace(mean=rl_flat)
-            played = algo.cem.ask(k_ask, recentred).at[0].set(rl_flat)
-            leaves_close(s_next.ea, algo.cem.tell(None, played, jnp.asarray(m["fitness"]), recentred, hp.cem), tol=1e-5)
+            played = algo.ea.ask(k_ask, recentred).at[0].set(rl_flat)
+            leaves_close(s_next.ea, algo.ea.tell(None, played, jnp.asarray(m["fitness"]), recentred, hp.cem), tol=1e-5)
             assert bool(m["soft_update"]) == (int(m["elite"]) != 0)
             soft_seen += bool(m["soft_update"])
             checked += 1
@@ -788,7 +794,7 @@ def test_rl_master_samples_around_the_rl_actor_which_holds_the_first_slot():
 
 
 def test_supe_rl_preset_runs_vmapped():
-    config, hp = presets.make("supe-rl", "point", pop_size=4, num_test_episodes=2, frames=1_500)
+    config, hp = presets.make("supe-rl", "point", ea=dict(pop_size=4), num_test_episodes=2, frames=1_500)
     _, summary = jtrain.train(config, hp, [0, 1], out_dir=None, progress=None)
     assert np.all(np.isfinite(summary["rl_return"])) and np.all(np.isfinite(summary["champion_return"]))
 
@@ -797,9 +803,10 @@ def test_test_returns_are_read_from_the_test_slots_when_surrogate_checks_follow_
     # With surrogate_check_every the batch ends with N check episodes; in generations that check nothing they play
     # no step (return 0). The RL actor's and the champion's test returns must still be their own: exactly the
     # counter's return.
-    config, hp = presets.make("evorainbow", COUNTER, pop_size=3, hidden=(8, 8), critic_hidden=(8, 8), horizon=5,
-                              warmup_frames=COUNTER_T, learning_starts=2_000, num_test_episodes=2,
-                              buffer_size=2_000, batch_size=16, surrogate_check_every=1000)   # no update in 4 gens
+    config, hp = presets.make("evorainbow", COUNTER,
+                              learner=dict(hidden=(8, 8), critic_hidden=(8, 8), batch_size=16), ea=dict(pop_size=3),
+                              surrogate=dict(horizon=5, check_every=1000), warmup_frames=COUNTER_T,
+                              learning_starts=2_000, num_test_episodes=2, buffer_size=2_000)   # no update in 4 gens
     compiled = Compiled(config, hp.replace(theta=jnp.float32(1.0)))       # never the surrogate: never a check
     assert compiled.algo.batch_size == 3 + 1 + 2 + 2 + 3
     _, metrics = compiled.run(0, 4)

@@ -88,14 +88,15 @@ def test_throughput_quick_writes_a_consistent_table(tmp_path):
 
 def test_queue_plan_counts_generations_steps_and_updates_by_hand():
     from tools.queue_plan import plan
-    c = types.SimpleNamespace(pop_size=5, num_envs=1, horizon=200, surrogate="critic_hstep", frames=1_000_000,
-                              warmup_frames=10_000, learning_starts=5_000)
+    from jerl.config import Config
+    c = Config(ea=dict(pop_size=5), surrogate=dict(source="critic", form="hstep", horizon=200), num_envs=1,
+               frames=1_000_000, warmup_frames=10_000, learning_starts=5_000)
     # theta 0.2: 0.2 x (5 + 1) x 1000 + 0.8 x (5 x 200 + 1000) = 2800 frames per generation on average.
     r = plan(c, theta=0.2, episode_length=1000)
     assert r["frames_per_generation"] == pytest.approx(2800)
     assert r["generations"] == 358 and r["sequential_steps"] == 358_000 and r["updates"] == 990_000
     # No H-step surrogate: every generation is real, whatever theta says.
-    r = plan(types.SimpleNamespace(**{**vars(c), "surrogate": "none"}), theta=0.2, episode_length=1000)
+    r = plan(c.replace(surrogate=dict(source="none")), theta=0.2, episode_length=1000)
     assert r["generations"] == 167
 
 

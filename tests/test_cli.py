@@ -7,14 +7,16 @@ from jerl.cli import _parse_config, _parse_overrides
 
 
 def test_config_overrides_are_read_as_their_fields_types():
-    got = _parse_config(["surrogate=critic_buffer", "policy_guide=true", "hidden=64,64", "pop_size=7",
-                         "soft_update=0"])
-    assert got == {"surrogate": "critic_buffer", "policy_guide": True, "hidden": (64, 64), "pop_size": 7,
-                   "soft_update": False}
+    got = _parse_config(["surrogate.form=buffer", "interaction.policy_guide=true", "learner.hidden=64,64",
+                         "ea.pop_size=7", "interaction.soft_update=0", "frames=500"])
+    assert got == {"surrogate.form": "buffer", "interaction.policy_guide": True, "learner.hidden": (64, 64),
+                   "ea.pop_size": 7, "interaction.soft_update": False, "frames": 500}
 
 
-@pytest.mark.parametrize("item,msg", [("bogus=1", "fields: learner"), ("pop_size=many", "pop_size"),
-                                      ("policy_guide=maybe", "policy_guide"), ("env=ant", "own flags")])
+@pytest.mark.parametrize("item,msg", [("bogus=1", "fields: learner.name"), ("ea.pop_size=many", "ea.pop_size"),
+                                      ("interaction.policy_guide=maybe", "interaction.policy_guide"),
+                                      ("env=ant", "own flags"), ("pop_size=7", "now ea.pop_size"),
+                                      ("surrogate=critic_buffer", "now surrogate.source and surrogate.form")])
 def test_bad_config_overrides_name_the_problem(item, msg):
     with pytest.raises(SystemExit, match=msg):
         _parse_config([item])

@@ -6,7 +6,6 @@ whose outputs every conformance test reads from a cache.
 from __future__ import annotations
 
 import functools
-import importlib.util
 
 import jax
 import jax.numpy as jnp
@@ -46,14 +45,11 @@ def rollout(name: str):
 # Continuous-control tasks; MinAtar's discrete games have their own tests (tests/test_minatar.py).
 DISCRETE = {"breakout", "asterix", "freeway", "space-invaders"}
 # The Meta-World tasks are listed everywhere but built only where the metaworld package (their XMLs) is installed
-# (CI installs it: .ci/run). They are one class over eight XMLs and reward functions, so the generic conformance
-# below runs on one of them (push-back) and skips elsewhere; every task's own reset, step, frame stacking, reward
-# range and info keys under jit and vmap are tests/test_metaworld_port.py's (each task costs minutes on a CPU).
+# (CI installs it: .ci/run). They are one class over eight XMLs and reward functions: tests/test_metaworld_port.py
+# runs the generic conformance below on one of them (push-back) and every task's own reset, step, frame stacking,
+# reward range and info keys, each in a process with XLA flags that make Meta-World 3.5x cheaper on a CPU.
 METAWORLD = {n for n in envs.names() if n.startswith("metaworld-")}
-HAVE_METAWORLD = importlib.util.find_spec("metaworld") is not None
-NAMES = [pytest.param(n, marks=pytest.mark.skipif(not HAVE_METAWORLD, reason="metaworld is not installed"))
-         if n in METAWORLD else n for n in envs.names() if n not in DISCRETE
-         and (n not in METAWORLD or n == "metaworld-push-back")]
+NAMES = [n for n in envs.names() if n not in DISCRETE and n not in METAWORLD]
 
 
 def test_registry_lists_all_tasks():

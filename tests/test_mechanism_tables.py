@@ -32,11 +32,11 @@ def test_every_cell_is_valid_with_its_mechanisms_or_says_why(env):
                                                  or {"bga", "private"} <= tokens)
                 continue
             mode = next(m for m in mt.MODES if m in tokens)
-            assert config.interaction == mode
-            assert config.architecture == ("shared" if "share" in tokens else "private")
-            assert config.ea == mt.EAS[next(e for e in mt.EAS if e in tokens)]
-            assert (config.surrogate == "critic_hstep") == ("surrogate" in tokens)
-            assert config.soft_update == ("genetic" in tokens and mode != "ea_master")
+            assert config.interaction.mode == mode
+            assert config.learner.architecture == ("shared" if "share" in tokens else "private")
+            assert config.ea.name == mt.EAS[next(e for e in mt.EAS if e in tokens)]
+            assert (config.surrogate.source == "critic") == ("surrogate" in tokens)
+            assert config.interaction.soft_update == ("genetic" in tokens and mode != "ea_master")
             ref = mt.presets.make("evorainbow", env)[1]
             assert float(hp.cem.damp_init) == float(ref.cem.damp_init) and float(hp.theta) == float(ref.theta)
     assert len(seen) > 20

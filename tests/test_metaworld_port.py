@@ -1,9 +1,14 @@
 """The Meta-World tasks on MJX (envs/metaworld_port.py). Building one needs the metaworld package for its XMLs
 (``pip install --no-deps metaworld==3.1.1``, as the README's test command and ``.ci/run`` do): those tests are
 skipped where it is not installed. The registry listing and the ImportError are checked everywhere. Each task
-costs minutes on a CPU, most of it building the env (its hand-reset simulation) and compiling; the steps
-themselves run about 100x faster with ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``."""
+costs minutes on a CPU, most of it building the env (its hand-reset simulation) and compiling; with
+``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` the compile is about 3.5x and the steps about 100x faster, so each
+task's checks run in a fresh process with that flag (it is process-wide and changes float rounding, which the rest
+of the suite, the golden metrics above all, must not see)."""
 import importlib.util
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -25,9 +30,41 @@ def test_listed_without_metaworld_and_a_clear_import_error(monkeypatch):
         envs.make("metaworld-push-back")
 
 
+FAST_CPU_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+
+
 @needs_metaworld
 @pytest.mark.parametrize("task", mw.REGISTERED)
 def test_task_resets_and_steps_under_jit_and_vmap(task):
+    _in_fresh_process("check_task", task)
+
+
+@needs_metaworld
+def test_push_back_meets_every_tasks_generic_conformance():
+    _in_fresh_process("check_generic", "metaworld-push-back")
+
+
+def check_generic(name):
+    """tests/test_envs.py's conformance, determinism, truncation and clipping tests, on one Meta-World task."""
+    import test_envs
+    for test in (test_envs.test_conformance, test_envs.test_determinism_and_key_dependence,
+                 test_envs.test_truncation_at_episode_length, test_envs.test_actions_are_clipped):
+        test(name)
+
+
+def _in_fresh_process(check: str, *args: str):
+    """Run ``check(*args)`` of this module in a new Python with FAST_CPU_FLAGS (on the CPU)."""
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} {FAST_CPU_FLAGS}".strip(),
+               JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    proc = subprocess.run([sys.executable, os.path.abspath(__file__), check, *args], env=env, cwd=root,
+                          capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith(f"{check} ok"), \
+        proc.stdout[-3000:] + proc.stderr[-3000:]
+
+
+def check_task(task):
+    """Reset and step under jit and vmap, frame stacking, the reward's range, the info keys and mocap control."""
     env = mw.make(task)
     assert env.spec.observation_shape == (39,) and env.spec.action_size == 4 and env.spec.episode_length == 500
     s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 2))
@@ -60,6 +97,10 @@ def _fidelity_tool():
 
 @needs_metaworld
 def test_push_back_follows_cpu_metaworld_on_a_short_sequence():
+    _in_fresh_process("check_fidelity")
+
+
+def check_fidelity():
     """The fidelity check on a short sequence, against a committed recording of CPU Meta-World 3.1.1 on its pinned
     MuJoCo 3.3.0 (``experiments/metaworld_fidelity.py --task push-back --episodes 2 --steps 30 --dump``): the port's
     reset from the same random vectors, and 30 scripted and 30 random steps from Meta-World's physics state. In
@@ -74,3 +115,8 @@ def test_push_back_follows_cpu_metaworld_on_a_short_sequence():
         res = tool.compare_open_loop(env, ref, name, ref["rand_vecs"][0], lambda msg: None)
         assert res["hand"] < 1e-4 and res["obj"] < 2e-4 and res["reward"] < 1e-3, (name, res)
         assert res["success_mismatch"] == 0 and res["one_step_obj"] < 2e-4, (name, res)
+
+
+if __name__ == "__main__":      # one check in this process: the tests above run it with FAST_CPU_FLAGS
+    globals()[sys.argv[1]](*sys.argv[2:])
+    print(f"{sys.argv[1]} ok")

@@ -13,7 +13,7 @@ from jerl import presets
 def test_evorainbow_table_8(env, theta, damp, tau):
     config, hp = presets.make("evorainbow", env)
     assert float(hp.theta) == theta and float(hp.cem.damp_init) == pytest.approx(damp)
-    assert float(hp.tau_ea) == tau and config.architecture == "shared"
+    assert float(hp.tau_ea) == tau and config.learner.architecture == "shared"
 
 
 @pytest.mark.parametrize("env,damp,tau", [("trap-maze", 1e-1, 0.0), ("wall-task", 1e-2, 0.1),
@@ -21,20 +21,20 @@ def test_evorainbow_table_8(env, theta, damp, tau):
 def test_evorainbow_exp_table_9(env, damp, tau):
     config, hp = presets.make("evorainbow-exp", env)
     assert float(hp.theta) == 1.0 and float(hp.cem.damp_init) == pytest.approx(damp) and float(hp.tau_ea) == tau
-    assert config.architecture == "private"
+    assert config.learner.architecture == "private"
 
 
 @pytest.mark.parametrize("algo", ["evorainbow", "evorainbow-exp", "sac"])
 def test_mazes_use_sac_and_inject_every_10(algo):
     config, _ = presets.make(algo, "trap-maze")
-    assert config.learner == "sac" and not config.use_pevfa
-    assert config.inject_every == (10 if algo != "sac" else 0)
+    assert config.learner.name == "sac" and not config.learner.use_pevfa
+    assert config.interaction.inject_every == (10 if algo != "sac" else 0)
 
 
 def test_locomotion_uses_td3_and_injects_every_generation():
     config, _ = presets.make("evorainbow", "ant")
-    assert config.learner == "td3" and config.use_pevfa and config.inject_every == 1
-    assert presets.make("td3", "trap-maze")[0].learner == "td3"
+    assert config.learner.name == "td3" and config.learner.use_pevfa and config.interaction.inject_every == 1
+    assert presets.make("td3", "trap-maze")[0].learner.name == "td3"
 
 
 def test_unknown_algo_names_the_choices():
@@ -47,10 +47,11 @@ def test_unknown_algo_names_the_choices():
 def test_minatar_evorainbow_table_8_with_dqn(env, theta, damp, tau):
     config, hp = presets.make("evorainbow", env)
     assert (float(hp.theta), float(hp.tau_ea)) == (theta, tau) and float(hp.cem.damp_init) == pytest.approx(damp)
-    assert config.learner == "dqn" and config.architecture == "shared" and config.inject_every == 10
-    assert config.hidden == (128,) and config.batch_size == 32 and not config.use_pevfa
+    assert config.learner.name == "dqn" and config.learner.architecture == "shared"
+    assert config.interaction.inject_every == 10
+    assert config.learner.hidden == (128,) and config.learner.batch_size == 32 and not config.learner.use_pevfa
     dqn, _ = presets.make("dqn", env)
-    assert dqn.learner == "dqn" and dqn.pop_size == 0
+    assert dqn.learner.name == "dqn" and dqn.ea.pop_size == 0
 
 
 @pytest.mark.parametrize("env,damp,tau", [("freeway", 1e-4, 0.0), ("space-invaders", 1e-2, 0.3),
@@ -58,7 +59,8 @@ def test_minatar_evorainbow_table_8_with_dqn(env, theta, damp, tau):
 def test_minatar_evorainbow_exp_table_9_with_whole_q_networks(env, damp, tau):
     config, hp = presets.make("evorainbow-exp", env)
     assert float(hp.theta) == 1.0 and float(hp.tau_ea) == tau and float(hp.cem.damp_init) == pytest.approx(damp)
-    assert config.learner == "dqn" and config.architecture == "private" and config.inject_every == 10
+    assert config.learner.name == "dqn" and config.learner.architecture == "private"
+    assert config.interaction.inject_every == 10
 
 
 # Every preset's first generations run, train and stay finite: tests/test_golden.py (it pins their numbers too);
@@ -78,10 +80,12 @@ def test_metaworld_tables_8_and_9_with_sac(task, damp, tau, p, exp_damp, exp_tau
     assert env in envs.names()                       # the preset names a registered task
     config, hp = presets.make("evorainbow", env)
     assert (float(hp.theta), float(hp.tau_ea)) == (p, tau) and float(hp.cem.damp_init) == pytest.approx(damp)
-    assert config.learner == "sac" and config.architecture == "shared" and not config.use_pevfa
-    assert config.inject_every == 10 and config.horizon == 100 and config.surrogate == "critic_hstep"
+    assert config.learner.name == "sac" and config.learner.architecture == "shared" and not config.learner.use_pevfa
+    assert config.interaction.inject_every == 10 and config.surrogate.horizon == 100
+    assert (config.surrogate.source, config.surrogate.form) == ("critic", "hstep")
     config, hp = presets.make("evorainbow-exp", env)
     assert float(hp.theta) == 1.0 and float(hp.tau_ea) == exp_tau
     assert float(hp.cem.damp_init) == pytest.approx(exp_damp)
-    assert config.learner == "sac" and config.architecture == "private" and config.inject_every == 10
-    assert presets.make("sac", env)[0].learner == "sac"
+    assert config.learner.name == "sac" and config.learner.architecture == "private"
+    assert config.interaction.inject_every == 10
+    assert presets.make("sac", env)[0].learner.name == "sac"

@@ -44,7 +44,7 @@ def test_every_ea_names_its_params_and_its_injection_rule(ea):
     from jerl.config import HParams
 
     algo = ERL(presets.make(EA_CASES[ea], "point")[0])
-    assert algo.config.ea == ea
+    assert algo.config.ea.name == ea
     assert algo.ea.params_group in HParams.groups()
     assert algo.ea.uses_context == (ea == "pdga")
     fitness = jnp.array([3.0, -1.0, 2.0] + [5.0] * (algo.n_pop - 3))
@@ -112,11 +112,12 @@ def test_a_new_algorithm_is_a_preset_of_a_few_lines(monkeypatch):
     import numpy as np
 
     monkeypatch.setitem(presets.PRESETS, "pevfa-control", lambda env: (
-        dict(architecture="shared", ea="cem", pop_size=4, use_pevfa=True, surrogate="pevfa_buffer",
-             surrogate_usage="individual", surrogate_states=16, soft_update=True, inject_every=1),
+        dict(learner=dict(architecture="shared", use_pevfa=True), ea=dict(name="cem", pop_size=4),
+             surrogate=dict(source="pevfa", form="buffer", usage="individual", states=16),
+             interaction=dict(soft_update=True, inject_every=1)),
         {"tau_ea": 0.1}))
-    config, hp = presets.make("pevfa-control", "point", num_test_episodes=1, warmup_frames=100,
-                              learning_starts=100, hidden=(16,), critic_hidden=(16, 16))
+    config, hp = presets.make("pevfa-control", "point", learner=dict(hidden=(16,), critic_hidden=(16, 16)),
+                              num_test_episodes=1, warmup_frames=100, learning_starts=100)
     algo = ERL(config)
     step = jax.jit(algo.step)
     s = algo.init(jax.random.PRNGKey(1), hp)

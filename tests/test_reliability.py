@@ -186,7 +186,7 @@ def test_killed_twice_and_resumed_run_equals_uninterrupted_run(straight, tmp_pat
     # Resuming into a different config is refused with the field named, and changes nothing on disk.
     r = _run(CLI[:4] + ["--resume", killed, "--pop-size", "7"])
     assert r.wait(timeout=120) != 0
-    assert "config.pop_size was 5 in the saved run, now 7" in r.stderr.read().decode()
+    assert "config.ea.pop_size was 5 in the saved run, now 7" in r.stderr.read().decode()
     assert _lines(os.path.join(killed, "metrics.csv")) == _lines(os.path.join(ref, "metrics.csv"))
 
 
@@ -471,15 +471,16 @@ def test_settings_that_can_never_train_are_refused_up_front():
         ERL(config.replace(buffer_size=300, learning_starts=1000))
     with pytest.raises(ValueError, match=msg):
         cli.train(env="point", cfg=("buffer_size=300", "learning_starts=1000"), progress=False)
-    ERL(config.replace(buffer_size=300, learning_starts=300, batch_size=64))     # a full buffer is enough
+    ERL(config.replace(learner=dict(batch_size=64), buffer_size=300, learning_starts=300))     # a full buffer is enough
 
 
 # ---- config validation, fuzzed --------------------------------------------------------------------------------
 
 BAD_CONFIG = {
-    "pop_size": st.sampled_from([-1, 1, 2.5, "5", None, True]),
-    "horizon": st.one_of(st.integers(max_value=0), st.integers(min_value=51, max_value=10**6)),
-    "batch_size": st.one_of(st.integers(max_value=0), st.just(10**9), st.floats(allow_nan=True)),
+    "ea.pop_size": st.sampled_from([-1, 1, 2.5, "5", None, True]),
+    "surrogate.horizon": st.one_of(st.integers(max_value=0), st.integers(min_value=51, max_value=10**6)),
+    "surrogate.states": st.one_of(st.integers(max_value=0), st.just(2.5)),
+    "learner.batch_size": st.one_of(st.integers(max_value=0), st.just(10**9), st.floats(allow_nan=True)),
     "buffer_size": st.one_of(st.integers(max_value=0), st.just(3.5)),
     "num_envs": st.integers(max_value=0),
     "frames": st.integers(max_value=0),
@@ -487,14 +488,17 @@ BAD_CONFIG = {
     "num_test_episodes": st.integers(max_value=-1),
     "warmup_frames": st.integers(max_value=-1),
     "learning_starts": st.integers(max_value=-1),
-    "inject_every": st.integers(max_value=-1),
-    "hidden": st.sampled_from([(), (0,), (-3, 4), (2.5,), ("64",)]),
-    "critic_hidden": st.sampled_from([(), (0, 8), (1.0,)]),
-    "architecture": st.text(max_size=8).filter(lambda s: s not in ("shared", "private")),
-    "ea": st.text(max_size=8).filter(lambda s: s not in ("cem", "none")),
-    "surrogate": st.text(max_size=8).filter(lambda s: s not in ("none", "critic_hstep")),
-    "soft_update": st.sampled_from([0, 1, "yes", None]),
-    "use_pevfa": st.sampled_from([1, "no", None]),
+    "interaction.inject_every": st.integers(max_value=-1),
+    "interaction.mode": st.text(max_size=8).filter(lambda s: s not in ("parallel", "ea_master", "rl_master")),
+    "learner.hidden": st.sampled_from([(), (0,), (-3, 4), (2.5,), ("64",)]),
+    "learner.critic_hidden": st.sampled_from([(), (0, 8), (1.0,)]),
+    "learner.architecture": st.text(max_size=8).filter(lambda s: s not in ("shared", "private")),
+    "learner.name": st.text(max_size=8).filter(lambda s: s not in ("td3", "sac", "dqn")),
+    "ea.name": st.text(max_size=8).filter(lambda s: s not in ("cem", "ga", "bga", "pdga", "none")),
+    "surrogate.source": st.text(max_size=8).filter(lambda s: s not in ("none", "critic", "pevfa")),
+    "surrogate.form": st.text(max_size=8).filter(lambda s: s not in ("hstep", "buffer")),
+    "interaction.soft_update": st.sampled_from([0, 1, "yes", None]),
+    "learner.use_pevfa": st.sampled_from([1, "no", None]),
     "env": st.text(min_size=1, max_size=10).filter(lambda s: s not in ("point", "pendulum", "ant", "humanoid",
                                                                        "walker2d", "hopper", "halfcheetah",
                                                                        "swimmer")),
@@ -517,9 +521,8 @@ BAD_HPARAMS = {
 def test_every_bad_config_fails_with_an_error_naming_its_field(field_value):
     field, value = field_value
     config, _ = presets.make("evorainbow", "point")
-    config = config.replace(**{field: value})
-    with pytest.raises(ValueError) as err:
-        ERL(config)
+    with pytest.raises(ValueError) as err:      # the Config refuses it when made, or ERL (against the task)
+        ERL(config.override({field: value}))
     message = str(err.value)
     assert (field in message) or (field == "env" and "env must be one of" in message), message
 
@@ -536,8 +539,8 @@ def test_every_bad_hyperparameter_fails_with_an_error_naming_it(field_value):
 def test_incompatible_mechanisms_say_why():
     config, _ = presets.make("evorainbow-exp", "point")
     with pytest.raises(ValueError, match="use_pevfa"):
-        ERL(config.replace(use_pevfa=True))        # a PeVFA reads linear heads: private actors have none
+        ERL(config.replace(learner=dict(use_pevfa=True)))        # a PeVFA reads linear heads: private actors have none
     with pytest.raises(ValueError, match="pop_size"):
-        ERL(config.replace(ea="none"))             # a population without an EA
+        ERL(config.replace(ea=dict(name="none")))             # a population without an EA
     with pytest.raises(ValueError, match="unknown algo 'nope'"):
         presets.make("nope", "point")

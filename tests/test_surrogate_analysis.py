@@ -20,7 +20,7 @@ def test_pevfa_surrogates_are_na_without_the_pevfa():
     config, why = sa.run_config("trap-maze", "pevfa_hstep", 10_000, 2)
     assert config is None and "n/a" in why
     config, hp = sa.run_config("point", "pevfa_buffer", 10_000, 2)
-    assert config.surrogate == "pevfa_buffer" and config.surrogate_check_every == 2
+    assert (config.surrogate.source, config.surrogate.form) == ("pevfa", "buffer") and config.surrogate.check_every == 2
 
 
 def test_short_run_gives_finite_checks(tmp_path):

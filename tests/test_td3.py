@@ -439,8 +439,8 @@ def test_td3_learns_pendulum():
     rand = rollout(env, lambda obs, key: jax.random.uniform(key, (obs.shape[0], 1), minval=-1.0, maxval=1.0),
                    jax.random.PRNGKey(0), jnp.full((16,), 200, jnp.int32), 200)
     assert float(rand.returns.mean()) < -900
-    config, hp = jerl.presets.make("td3", "pendulum", frames=8_000, num_envs=1, warmup_frames=1_000,
-                                   learning_starts=1_000, hidden=(32, 32), critic_hidden=(32, 32))
+    config, hp = jerl.presets.make("td3", "pendulum", learner=dict(hidden=(32, 32), critic_hidden=(32, 32)),
+                                   frames=8_000, num_envs=1, warmup_frames=1_000, learning_starts=1_000)
     _, summary = jerl.train.train(config, hp, seeds=[0], out_dir=None, progress=None)
     assert summary["frames"] == [8_000]
     assert summary["rl_return_mean"] > -500, summary["rl_return_mean"]
@@ -449,12 +449,11 @@ def test_td3_learns_pendulum():
 # ---- 5. bad input -------------------------------------------------------------------------------------------------
 
 def test_bad_input_is_named():
-    config, _ = jerl.presets.make("td3", "pendulum", batch_size=10 ** 7)
-    with pytest.raises(ValueError, match="batch_size"):
-        ERL(config)
-    config, _ = jerl.presets.make("td3", "pendulum", frames=-5)
+    # A Config refuses a bad field when it is made.
+    with pytest.raises(ValueError, match="learner.batch_size"):
+        jerl.presets.make("td3", "pendulum", learner=dict(batch_size=10 ** 7))
     with pytest.raises(ValueError, match="frames"):
-        ERL(config)
+        jerl.presets.make("td3", "pendulum", frames=-5)
     with pytest.raises(ValueError) as err:
         jerl.presets.make("nope", "pendulum")
     assert all(name in str(err.value) for name in jerl.presets.names()) and "nope" in str(err.value)
@@ -471,10 +470,10 @@ def test_bad_input_is_named():
 # ---- 6. vmap over seeds --------------------------------------------------------------------------------------
 
 def test_vmapped_seeds_match_single_runs():
-    config, hp = jerl.presets.make("td3", "pendulum", env_options=(("episode_length", 20),), horizon=10,
-                                   hidden=(8,), critic_hidden=(8,), batch_size=16, buffer_size=2_000,
-                                   warmup_frames=40, learning_starts=40, num_test_episodes=2, num_envs=2,
-                                   gens_per_chunk=3)
+    config, hp = jerl.presets.make("td3", "pendulum", learner=dict(hidden=(8,), critic_hidden=(8,), batch_size=16),
+                                   surrogate=dict(horizon=10), env_options=(("episode_length", 20),),
+                                   buffer_size=2_000, warmup_frames=40, learning_starts=40, num_test_episodes=2,
+                                   num_envs=2, gens_per_chunk=3)
     _, init, run_chunk = jerl.train.make_train(config)
     seeds = [0, 1, 2]
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])

@@ -1,36 +1,39 @@
 #!/usr/bin/env bash
-# Runs a queue of `jerl train` runs on a machine lent in time slices (here: the device tool's GPU, 10 minutes a
-# command, whose checkout keeps ignored folders such as runs/ between calls while it stays warm).
+# Works down a queue of `jerl train` runs on a GPU held for a limited time at a stretch: a batch queue's job time
+# limit, or a lent machine's per-command limit. Run it once per slice; each slice goes on where the last stopped.
 #   tools/device_slice.sh BUDGET_S QUEUE_FILE [JOBS]
+#   RUNS=DIR (default runs): the run folders, kept between slices (on shared storage, or a checkout that stays)
+#   PACK_DIR=DIR (default $OUT if set, else none): where runs.tgz (every run folder without checkpoints) goes
 # QUEUE_FILE: one run per line, "NAME jerl-train-flags..." (e.g. "td3-ant --env ant --algo td3 --seeds 0 1 2").
-# Each call works down the queue: a run with runs/NAME/final.json is done; one with runs/NAME/config.json is
+# Each slice works down the queue: a run with RUNS/NAME/final.json is done; one with RUNS/NAME/config.json is
 # resumed; otherwise started. Each gets the time left (minus a margin for packing) as --max-wall-s, so it pauses
 # with a checkpoint instead of being killed. JOBS > 1 runs that many unfinished runs at once, as processes sharing
 # the GPU (each gets 0.9 / JOBS of its memory): small latency-bound programs leave the card mostly idle, so two
-# at once finish sooner than one after the other. JAX's compilation cache lives in runs/ too, so the next slice starts
-# without compiling. Every run folder (without checkpoints) is packed into $OUT/runs.tgz every minute and at the
-# end, so a command cut short (the device time ran out under it) still brings back the metrics written so far.
+# at once finish sooner than one after the other. JAX's compilation cache lives in RUNS too, so the next slice
+# starts without compiling. With a PACK_DIR, the run folders are packed into PACK_DIR/runs.tgz every minute and at
+# the end, so a slice cut short still brings back the metrics written so far.
 set -u
 budget=$1; queue=$2; jobs=${3:-1}
 start=$(date +%s); margin=25
-export JAX_COMPILATION_CACHE_DIR=$PWD/runs/jax-cache PYTHONUNBUFFERED=1
+runs=${RUNS:-runs}; pack_dir=${PACK_DIR:-${OUT:-}}
+mkdir -p "$runs"; runs=$(cd "$runs" && pwd)
+export JAX_COMPILATION_CACHE_DIR=$runs/jax-cache PYTHONUNBUFFERED=1
 [ "$jobs" -gt 1 ] && export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $jobs, 3))")
-mkdir -p runs
 pack() {  # a complete archive or none: written aside, then renamed; one packer at a time
-  [ -n "${OUT:-}" ] || return 0
-  flock /tmp/device_slice.pack.lock sh -c "tar -czf $OUT/.runs.tgz.part --exclude=checkpoints --exclude=jax-cache runs \
-    && mv $OUT/.runs.tgz.part $OUT/runs.tgz"
+  [ -n "$pack_dir" ] || return 0
+  flock /tmp/device_slice.pack.lock sh -c "tar -czf $pack_dir/.runs.tgz.part --exclude=checkpoints \
+    --exclude=jax-cache -C $(dirname $runs) $(basename $runs) && mv $pack_dir/.runs.tgz.part $pack_dir/runs.tgz"
 }
 ( while sleep 60; do pack; done ) >/dev/null 2>&1 &   # its own output: a pipe after this script ends with it
 packer=$!
 running() { jobs -rp | grep -vx "$packer" | wc -l; }   # runs in flight (the packer aside)
 one() {  # NAME FLAGS...: start, resume or skip one run
   local name=$1; shift
-  [ -f runs/$name/final.json ] && { echo "== $name: done"; return; }
+  [ -f $runs/$name/final.json ] && { echo "== $name: done"; return; }
   local left=$(( budget - ($(date +%s) - start) - margin ))
   [ $left -lt 60 ] && { echo "== $name: no time left in this slice"; return; }
   local args
-  if [ -f runs/$name/config.json ]; then args="--resume runs/$name"; else args="$* --out runs/$name"; fi
+  if [ -f $runs/$name/config.json ]; then args="--resume $runs/$name"; else args="$* --out $runs/$name"; fi
   echo "== $name: jerl train $args --max-wall-s $left"
   python3 -m jerl.cli train $args --no-progress --max-wall-s $left 2>&1 \
     | grep --line-buffered -vE "warn|Brax System|Failed to import|slow_operation|Constant folding|^$" \
@@ -38,10 +41,10 @@ one() {  # NAME FLAGS...: start, resume or skip one run
 }
 while read -r name flags; do
   [ -z "$name" ] && continue
-  [ -f runs/$name/final.json ] && { echo "== $name: done"; continue; }
+  [ -f $runs/$name/final.json ] && { echo "== $name: done"; continue; }
   one $name $flags < /dev/null &
   while [ "$(running)" -ge "$jobs" ]; do sleep 2; done
 done < "$queue"
 while [ "$(running)" -gt 0 ]; do sleep 2; done
 pkill -P $packer 2>/dev/null; kill $packer 2>/dev/null
-pack && [ -n "${OUT:-}" ] && echo "packed $(du -h $OUT/runs.tgz | cut -f1)"
+pack && [ -n "$pack_dir" ] && echo "packed $(du -h $pack_dir/runs.tgz | cut -f1)"

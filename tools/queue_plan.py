@@ -26,9 +26,10 @@ def plan(preset_config, theta: float, episode_length: int) -> dict:
     """Expected generations, sequential steps and updates of one run (see the module docstring)."""
     c, T = preset_config, episode_length
     explorers = c.num_envs * T
-    real = c.pop_size * T + explorers
-    surrogate_on = c.pop_size > 0 and c.surrogate in ("critic_hstep", "pevfa_hstep")
-    short = c.pop_size * min(c.horizon, T) + explorers
+    N, sur = c.ea.pop_size, c.surrogate
+    real = N * T + explorers
+    surrogate_on = N > 0 and sur.source != "none" and sur.form == "hstep" and sur.usage == "generation"
+    short = N * min(sur.horizon, T) + explorers
     per_gen = theta * real + (1 - theta) * short if surrogate_on else real
     gens = -(-c.frames // int(round(per_gen)))
     return {"frames_per_generation": per_gen, "generations": gens, "sequential_steps": gens * T,
@@ -79,10 +80,11 @@ def main():
     for name, flags in _queue_runs(a.queue):
         algo, env = _flag(flags, "--algo", "evorainbow"), _flag(flags, "--env", "pendulum")
         overrides = _parse_config(_flag(flags, "--cfg", [], many=True))
-        for flag, field in (("--num-envs", "num_envs"), ("--pop-size", "pop_size"), ("--frames", "frames")):
+        for flag, field in (("--num-envs", "num_envs"), ("--pop-size", "ea.pop_size"), ("--frames", "frames")):
             if _flag(flags, flag) is not None:
                 overrides[field] = int(_flag(flags, flag))
-        config, hp = presets.make(algo, env, **overrides)
+        config, hp = presets.make(algo, env)
+        config = config.override(overrides)
         T = ERL(config).env.spec.episode_length
         r = plan(config, float(getattr(hp, "theta", 1.0)), T)
         rate = rates.get(algo, rates.get("default"))

@@ -3,12 +3,42 @@ and PD-GA. Every EA has the one signature ``EA`` declares (evosax's), so the gen
 it holds."""
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import jax
 
+from jerl.component import Component, is_int, need, need_bools, need_choice
 from jerl.ea.cem import CEMParams, CEMState, SepCEM
 from jerl.ea.ga import GA, BehaviourGA, GAParams, GAState
+
+EAS = ("cem", "ga", "bga", "pdga", "none")
+
+
+@dataclasses.dataclass(frozen=True)
+class EAConfig(Component):
+    """Which EA searches the population, and its size (static structure; its numbers are ``HParams.cem`` or
+    ``HParams.ga``). ``name`` none: no population (plain RL)."""
+    key = "ea"
+    name: str = "cem"                # cem (sepCEM), ga (vanilla GA), bga (behaviour-level GA), pdga (PD-GA), none
+    pop_size: int = 5
+    antithetic: bool = False         # CEM samples mirrored pairs mu +- e (CEM-RL); EvoRainbow does not
+
+    def __post_init__(self):
+        need_choice(self, "ea", "name", EAS)
+        need_bools(self, "ea", ("antithetic",))
+        if self.name == "none":
+            need(self.pop_size == 0, "ea.pop_size", self.pop_size, "0 when ea.name='none' (no population)")
+        else:
+            need(is_int(self.pop_size) and self.pop_size >= 2, "ea.pop_size", self.pop_size,
+                 f"an integer >= 2 with ea.name={self.name!r}")
+        if self.antithetic:
+            need(self.name == "cem" and self.pop_size % 2 == 0, "ea.antithetic", self.antithetic,
+                 "False unless ea.name='cem' with an even pop_size (mirrored pairs)")
+
+    @property
+    def has_population(self) -> bool:
+        return self.name != "none"
 
 
 @runtime_checkable
@@ -27,6 +57,10 @@ class EA(Protocol):
 
     def init(self, key: jax.Array, template_or_population: jax.Array, params: Any) -> Any:
         """The EA's state: from one genome (CEM's mean) or a whole population [pop, num_params] (the GAs)."""
+
+    def start(self, key: jax.Array, random_genome, params: Any) -> Any:
+        """The first state of a run, drawing what ``init`` needs from ``random_genome(key) -> flat genome`` (CEM:
+        one mean; a GA: a whole population)."""
 
     def ask(self, key: jax.Array, state: Any, params: Any = None) -> jax.Array:
         """This generation's genomes [pop, num_params]."""
@@ -51,19 +85,18 @@ def make_ea(config, template, arch):
     from jerl.ea.ga import layout_from_tree
     from jerl.ea.pdga import PDGA
 
-    size, n = population.flatten(template)[0].shape[0], config.pop_size
-    if config.ea == "cem":
-        return SepCEM(size, n, antithetic=config.antithetic)
-    if config.ea == "ga":
+    ea = config.ea
+    size, n = population.flatten(template)[0].shape[0], ea.pop_size
+    if ea.name == "cem":
+        return SepCEM(size, n, antithetic=ea.antithetic)
+    if ea.name == "ga":
         return GA(size, n, layout=layout_from_tree(template))
-    if config.ea == "pdga":
+    if ea.name == "pdga":
         return PDGA(size, n, layout=layout_from_tree(template))
-    if config.ea == "bga":
-        if arch.name != "shared":
-            raise ValueError("config.ea = 'bga' is not allowed with architecture='private': the behaviour-"
-                             "level GA recombines the action columns of linear heads (architecture='shared')")
+    if ea.name == "bga":
         return BehaviourGA(arch.hidden[-1], arch.action_size, n)
     return None
 
 
-__all__ = ["EA", "make_ea", "CEMParams", "CEMState", "SepCEM", "GA", "BehaviourGA", "GAParams", "GAState"]
+__all__ = ["EA", "EAConfig", "EAS", "make_ea", "CEMParams", "CEMState", "SepCEM", "GA", "BehaviourGA", "GAParams",
+           "GAState"]

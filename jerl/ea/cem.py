@@ -86,6 +86,11 @@ class SepCEM:
             eps = jax.random.normal(key, (self.pop_size, self.num_params), state.mean.dtype)
         return state.mean + eps * jnp.sqrt(state.var)
 
+    def start(self, key: jax.Array, random_genome, params: CEMParams) -> CEMState:
+        """The first state, from ``random_genome(key)`` (a flat genome): CEM is centred on one random genome, as
+        the release starts it on the RL actor's initial weights."""
+        return self.init(None, random_genome(key), params)
+
     def recentre(self, state: CEMState, genome: jax.Array) -> CEMState:
         """The distribution moved onto ``genome`` (RL-Master: the population is sampled around the RL actor), its
         variance kept."""

@@ -365,6 +365,12 @@ class GA:
 
     # -- init / ask / tell --
 
+    def start(self, key: jax.Array, random_genome, params: GAParams) -> GAState:
+        """The first state: ``pop_size`` genomes from ``random_genome`` (key -> flat genome), each with its own
+        key, and the GA's own key stream split from the same ``key``."""
+        k_pop, k_ga = jax.random.split(key)
+        return self.init(k_ga, jax.vmap(random_genome)(jax.random.split(k_pop, self.pop_size)), params)
+
     def init(self, key: jax.Array, population: jax.Array, params: GAParams) -> GAState:
         population = jnp.asarray(population)
         if population.shape != (self.pop_size, self.num_params):

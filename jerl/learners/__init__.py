@@ -2,11 +2,50 @@
 what ``Learner`` below declares. Learners are imported lazily so that a run pays only for its own."""
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 from flax import struct
 
+from jerl.component import Component, need, need_bools, need_choice, need_ints, need_widths
+
 LEARNERS = ("td3", "sac", "dqn")
+ARCHITECTURES = ("shared", "private")
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerConfig(Component):
+    """The RL learner and the networks it shares with the population (static structure; its numbers are
+    ``HParams.td3``, ``.sac`` or ``.dqn``)."""
+    key = "learner"
+    name: str = "td3"                # td3, sac or dqn
+    architecture: str = "shared"     # shared: one representation, genomes are linear heads (ERL-Re2, EvoRainbow);
+                                     # private: a genome is a whole actor
+    use_pevfa: bool = True           # ERL-Re2's PeVFA and representation loss (TD3 on the shared architecture)
+    portfolio_gammas: tuple = ()     # CERL: a portfolio of TD3 learners with these discounts sharing the buffer,
+                                     # the explorers allocated among them by UCB (jerl.learners.portfolio)
+    hidden: tuple = (400, 300)       # the actor's (shared: the representation's) widths
+    critic_hidden: tuple = (400, 300)
+    batch_size: int = 128
+
+    def __post_init__(self):
+        need_choice(self, "learner", "name", LEARNERS)
+        need_choice(self, "learner", "architecture", ARCHITECTURES)
+        need_bools(self, "learner", ("use_pevfa",))
+        need_widths(self, "learner", ("hidden", "critic_hidden"))
+        need_ints(self, "learner", ("batch_size",), 1)
+        if self.use_pevfa:
+            need(self.name == "td3", "learner.use_pevfa", self.use_pevfa,
+                 f"False with learner.name={self.name!r} (jerl's PeVFA and representation loss are TD3's)")
+            need(self.architecture == "shared", "learner.use_pevfa", self.use_pevfa,
+                 "False unless learner.architecture='shared' (a PeVFA reads linear heads)")
+        g = self.portfolio_gammas
+        if g:
+            need(isinstance(g, tuple) and len(g) >= 2 and all(isinstance(x, float) and 0 < x < 1 for x in g),
+                 "learner.portfolio_gammas", g, "() or a tuple of at least 2 discounts in (0, 1)")
+            for name, want in (("name", "td3"), ("architecture", "private"), ("use_pevfa", False)):
+                need(getattr(self, name) == want, f"learner.{name}", getattr(self, name),
+                     f"{want!r} with a learner portfolio (learner.portfolio_gammas)")
 
 
 @struct.dataclass
@@ -53,21 +92,22 @@ class Learner(Protocol):
 
 
 def make_learner(config, arch):
-    if config.learner == "td3":
+    """The run's learner over ``arch`` (``config``: the whole ``Config``; the Elite Policy Guide is the
+    interaction's and a portfolio allocates the run's explorers)."""
+    lc = config.learner
+    if lc.name == "td3":
         from jerl.learners.td3 import TD3
-        td3 = TD3(arch, tuple(config.critic_hidden), config.batch_size, use_pevfa=config.use_pevfa,
-                  policy_guide=config.policy_guide)
-        if config.portfolio_gammas:
+        td3 = TD3(arch, lc.critic_hidden, lc.batch_size, use_pevfa=lc.use_pevfa,
+                  policy_guide=config.interaction.policy_guide)
+        if lc.portfolio_gammas:
             from jerl.learners.portfolio import Portfolio
-            return Portfolio(td3, tuple(config.portfolio_gammas), config.num_envs)
+            return Portfolio(td3, lc.portfolio_gammas, config.num_envs)
         return td3
-    if config.learner == "sac":
+    if lc.name == "sac":
         from jerl.learners.sac import SAC
-        return SAC(arch, tuple(config.critic_hidden), config.batch_size)
-    if config.learner == "dqn":
-        from jerl.learners.dqn import DQN
-        if not arch.discrete or len(arch.obs_shape) != 3:
-            raise ValueError(f"config.learner = 'dqn' needs image observations and discrete actions (MinAtar); "
-                             f"got observation shape {arch.obs_shape or (arch.obs_size,)}, discrete={arch.discrete}")
-        return DQN(arch, config.batch_size)
-    raise ValueError(f"config.learner = {config.learner!r} is not allowed: learner must be one of {LEARNERS}")
+        return SAC(arch, lc.critic_hidden, lc.batch_size)
+    from jerl.learners.dqn import DQN
+    if not arch.discrete or len(arch.obs_shape) != 3:
+        raise ValueError(f"config.learner.name = 'dqn' needs image observations and discrete actions (MinAtar); "
+                         f"got observation shape {arch.obs_shape or (arch.obs_size,)}, discrete={arch.discrete}")
+    return DQN(arch, lc.batch_size)

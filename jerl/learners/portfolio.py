@@ -52,7 +52,8 @@ class PortfolioState:
 @dataclasses.dataclass(frozen=True)
 class Portfolio:
     # Declared capabilities (jerl.learners.Learner): told the explorers' returns after each rollout; its actor is
-    # the best learner's, read-only, so nothing can be soft-updated (config.validate refuses soft_update).
+    # the best learner's, read-only, so nothing can be soft-updated (a Config with a portfolio refuses
+    # interaction.soft_update).
     observes: ClassVar[bool] = True
     soft_updated: ClassVar[tuple] = ()
     td3: TD3

@@ -19,10 +19,44 @@ Hooks, in the order the step calls them:
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
 from jerl import population
+from jerl.component import Component, need, need_bools, need_choice, need_ints
+
+MODES = ("parallel", "ea_master", "rl_master")
+
+
+@dataclasses.dataclass(frozen=True)
+class InteractionConfig(Component):
+    """How the population and the RL learner work together (static structure; the genetic soft update's
+    coefficient is the traced ``HParams.tau_ea``)."""
+    key = "interaction"
+    mode: str = "parallel"           # parallel: an RL actor learns beside the population and is injected into it
+                                     # (EvoRainbow); ea_master: no RL actor, the first n_grad individuals take
+                                     # gradient steps from one shared critic before they play (CEM-RL);
+                                     # rl_master: the population is searched around the RL actor, which holds
+                                     # the first (elite) slot every generation (Supe-RL)
+    n_grad: int = 5                  # ea_master: individuals improved by gradient each generation
+    inject_every: int = 1            # generations between RL->population injections (0 = never)
+    soft_update: bool = True         # genetic soft update of the RL actor toward the elite
+    policy_guide: bool = False       # Elite Policy Guide: the RL actor also imitates the elite (td3.guide_weight)
+
+    def __post_init__(self):
+        need_choice(self, "interaction", "mode", MODES)
+        need_ints(self, "interaction", ("n_grad",), 1)
+        need_ints(self, "interaction", ("inject_every",), 0)
+        need_bools(self, "interaction", ("soft_update", "policy_guide"))
+        if self.mode == "ea_master":
+            # CEM-RL: whole actors improved by a TD3 critic; there is no RL actor to inject, soft-update or guide.
+            for name, want, why in (("inject_every", 0, "there is no RL actor to inject"),
+                                    ("soft_update", False, "there is no RL actor to soft-update"),
+                                    ("policy_guide", False, "there is no RL actor to guide")):
+                need(getattr(self, name) == want, f"interaction.{name}", getattr(self, name),
+                     f"{want!r} with interaction.mode='ea_master' ({why})")
 
 
 class Parallel:
@@ -90,11 +124,10 @@ class EAMaster:
 
 
 def make_interaction(config, rl, unravel):
-    if config.interaction == "parallel":
+    """The run's mode (``config``: the whole ``Config``; EA-Master's gradient phase waits for learning_starts)."""
+    mode = config.interaction.mode
+    if mode == "parallel":
         return Parallel()
-    if config.interaction == "rl_master":
+    if mode == "rl_master":
         return RLMaster()
-    if config.interaction == "ea_master":
-        return EAMaster(rl, unravel, config.n_grad, config.learning_starts)
-    raise ValueError(f"config.interaction = {config.interaction!r} is not allowed: interaction must be one of "
-                     "('parallel', 'ea_master', 'rl_master')")
+    return EAMaster(rl, unravel, config.interaction.n_grad, config.learning_starts)

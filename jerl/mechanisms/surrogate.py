@@ -12,14 +12,46 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from jerl.component import Component, need, need_choice, need_ints
 from jerl.replay import replay_sample
+
+SOURCES = ("none", "critic", "pevfa")
+FORMS = ("hstep", "buffer")
+USAGES = ("generation", "individual")
+
+
+@dataclasses.dataclass(frozen=True)
+class SurrogateConfig(Component):
+    """Which surrogate fitness a run may use, and how (static structure; the probability of the real evaluation
+    per generation is the traced ``HParams.theta``)."""
+    key = "surrogate"
+    source: str = "critic"           # none, critic (the RL critic's Q) or pevfa (the PeVFA's Q(s, a, W))
+    form: str = "hstep"              # hstep: H real steps, then the value at s_H; buffer: no steps, the mean value
+                                     # over stored states
+    usage: str = "generation"        # generation: a coin per generation (theta); individual: ask 2N, keep the
+                                     # surrogate's best N for the real evaluation (Individual Control)
+    horizon: int = 200               # H of the H-step form
+    states: int = 256                # buffer states the Buffer form averages over
+    check_every: int = 0             # > 0: every this many generations in which the surrogate is used, also play
+                                     # the population's full episodes (uncounted) and log the surrogate's Spearman
+                                     # rho and error against them (the paper's Figure 8)
+
+    def __post_init__(self):
+        need_choice(self, "surrogate", "source", SOURCES)
+        need_choice(self, "surrogate", "form", FORMS)
+        need_choice(self, "surrogate", "usage", USAGES)
+        need_ints(self, "surrogate", ("horizon", "states"), 1)
+        need_ints(self, "surrogate", ("check_every",), 0)
+        if self.usage == "individual":
+            need(self.form == "buffer", "surrogate.usage", self.usage, "'generation' unless surrogate.form="
+                 "'buffer' (Individual Control ranks 2N candidates before any of them plays)")
 
 
 @dataclasses.dataclass(frozen=True)
 class Surrogate:
-    """One run's surrogate, as static structure: ``source`` critic | pevfa | none, ``form`` hstep | buffer (""
-    for none), ``usage`` generation | individual, the H of the H-step form and the buffer states the Buffer
-    form averages over."""
+    """One run's surrogate, as static structure: ``source`` critic | pevfa | none, ``form`` hstep | buffer,
+    ``usage`` generation | individual, the H of the H-step form and the buffer states the Buffer form averages
+    over."""
     source: str
     form: str
     usage: str
@@ -27,9 +59,8 @@ class Surrogate:
     n_states: int
 
     @classmethod
-    def from_config(cls, config) -> "Surrogate":
-        source, _, form = config.surrogate.partition("_")
-        return cls(source, form, config.surrogate_usage, config.horizon, config.surrogate_states)
+    def from_config(cls, config: SurrogateConfig) -> "Surrogate":
+        return cls(config.source, config.form, config.usage, config.horizon, config.states)
 
     @property
     def per_generation(self) -> bool:
