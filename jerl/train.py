@@ -295,92 +295,117 @@ def _check_rows(logger: RunLogger, rows_done: int, out_dir: str) -> None:
                          "again in another folder")
 
 
+@dataclasses.dataclass
+class _Progress:
+    """Where a call's loop stands: chunks and rows done, frames, and the clock (for the rate, max_wall_s and
+    the progress display)."""
+    chunks_done: int
+    rows_done: int
+    done_frames: int              # the fewest frames of any run, capped at config.frames
+    frames_before: int            # frames of all runs when this call began (a resume's earlier ones)
+    start: float = dataclasses.field(default_factory=time.perf_counter)
+    compile_s: float | None = None
+    first_chunk_frames: int | None = None
+    paused: bool = False
+    last: dict = dataclasses.field(default_factory=dict)    # each run's last metrics row
+
+
 def _loop(c: "_Call", checkpoint_every, keys, ckpt, logger, state, chunks_done, rows_done):
+    """Chunks until every run has its frames, a signal arrives or max_wall_s would be passed; then the run is
+    checkpointed and stopped, paused, or evaluated and summarised."""
+    frames0 = to_host(state.frames)
+    p = _Progress(chunks_done, rows_done, int(min(frames0.min(), c.config.frames)), int(np.asarray(frames0).sum()))
     bar = None
     if c.progress is True:
         from tqdm import tqdm
-        bar = tqdm(total=c.config.frames, unit="frame", unit_scale=True, dynamic_ncols=True)
-    start = time.perf_counter()
-    compile_s, first_chunk_frames = None, None
-    done_frames = int(min(to_host(state.frames).min(), c.config.frames))
-    frames_before = int(np.asarray(to_host(state.frames)).sum())
-    paused = False
-    if bar is not None:
-        bar.update(done_frames)
-    last = {}
+        bar = tqdm(total=c.config.frames, unit="frame", unit_scale=True, dynamic_ncols=True, initial=p.done_frames)
     try:
-        while done_frames < c.config.frames and c.stop.signum is None:
-            t0 = time.perf_counter()
-            state, metrics = c.run_chunk(state)
-            metrics = to_host(metrics)
-            if compile_s is None:
-                compile_s = time.perf_counter() - t0
-            rows, problem = _rows(metrics, c.seeds)
-            logger.write_rows(rows)
-            rows_done += len(rows)
-            if problem:
-                raise NonFiniteError(problem + _where_good(ckpt))
-            chunks_done += 1
-            for row in rows:
-                last[row["run"]] = row
-            frames = np.asarray(metrics["frames"][:, -1])
-            if first_chunk_frames is None:
-                first_chunk_frames = int(frames.sum()) - frames_before
-            new_done = int(min(frames.min(), c.config.frames))
-            if ckpt is not None and checkpoint_every and chunks_done % checkpoint_every == 0:
-                ckpt.save(chunks_done, state, {"chunks": chunks_done, "rows": rows_done}, primary=c.main_process)
-            elapsed = time.perf_counter() - start
-            if bar is not None:
-                bar.update(new_done - done_frames)
-                bar.set_postfix(fps=f"{(frames.sum() - frames_before) / elapsed / len(c.seeds):,.0f}",
-                                rl_test=f"{_nanmean(r.get('rl_test_return') for r in last.values()):.1f}",
-                                champion=f"{_nanmean(r.get('champion_test_return') for r in last.values()):.1f}",
-                                refresh=False)
-            elif c.progress is False:
-                _print_chunk(last, frames, frames_before, elapsed, compile_s)
-            done_frames = new_done
-            chunk_s = time.perf_counter() - t0
-            if (c.max_wall_s is not None and done_frames < c.config.frames
-                    and time.perf_counter() - c.called + chunk_s > c.max_wall_s):
-                paused = True
-                break
+        while p.done_frames < c.config.frames and c.stop.signum is None and not p.paused:
+            state = _chunk(c, p, state, checkpoint_every, ckpt, logger, bar)
     finally:
         if bar is not None:
             bar.close()
-    wall = time.perf_counter() - start
-    if ckpt is not None and ckpt.latest_step() != chunks_done:
-        ckpt.save(chunks_done, state, {"chunks": chunks_done, "rows": rows_done}, primary=c.main_process)
+    wall = time.perf_counter() - p.start
+    if ckpt is not None and ckpt.latest_step() != p.chunks_done:
+        ckpt.save(p.chunks_done, state, {"chunks": p.chunks_done, "rows": p.rows_done}, primary=c.main_process)
     frames = np.asarray(to_host(state.frames))
     # Frames of this call only: a resumed run's earlier frames took none of this wall time.
-    rate = float((frames.sum() - frames_before) / wall) if wall > 0 else float("nan")
-    if done_frames < c.config.frames and c.stop.signum is not None:
+    rate = float((frames.sum() - p.frames_before) / wall) if wall > 0 else float("nan")
+    if p.done_frames < c.config.frames and c.stop.signum is not None:
         logger.close()
         ckpt.close()
         raise RunInterrupted(c.stop.signum, f"stopped by {signal.Signals(c.stop.signum).name} at "
-                                          f"{int(frames.min()):,} frames, checkpoint {chunks_done} saved in "
+                                          f"{int(frames.min()):,} frames, checkpoint {p.chunks_done} saved in "
                                           f"{ckpt.directory}; continue with: jerl train --resume {c.out_dir}")
-    if paused:
-        logger.close()
-        ckpt.close()
-        summary = {"algo": c.config.algo, "env": c.config.env, "seeds": c.seeds, "paused": True,
-                   "frames": frames.tolist(), "wall_s": wall, "frames_per_s": rate,
-                   "resume": f"jerl train --resume {c.out_dir}"}
-        if c.progress is not None:
-            print(f"paused at {int(frames.min()):,} frames after {time.perf_counter() - c.called:.0f}s (max_wall_s "
-                  f"{c.max_wall_s:g}); continue with: jerl train --resume {c.out_dir}", flush=True)
-        return state, summary
+    if p.paused:
+        return state, _pause(c, frames, wall, rate, logger, ckpt)
+    return state, _summarise(c, p, state, keys, frames, wall, rate, logger, ckpt)
+
+
+def _chunk(c: "_Call", p: _Progress, state, checkpoint_every, ckpt, logger, bar):
+    """One compiled chunk: its rows written (a non-finite one stops the run), a checkpoint when due, the
+    progress shown, and the pause decided (the next chunk would end past max_wall_s)."""
+    t0 = time.perf_counter()
+    state, metrics = c.run_chunk(state)
+    metrics = to_host(metrics)
+    if p.compile_s is None:
+        p.compile_s = time.perf_counter() - t0
+    rows, problem = _rows(metrics, c.seeds)
+    logger.write_rows(rows)
+    p.rows_done += len(rows)
+    if problem:
+        raise NonFiniteError(problem + _where_good(ckpt))
+    p.chunks_done += 1
+    for row in rows:
+        p.last[row["run"]] = row
+    frames = np.asarray(metrics["frames"][:, -1])
+    if p.first_chunk_frames is None:
+        p.first_chunk_frames = int(frames.sum()) - p.frames_before
+    new_done = int(min(frames.min(), c.config.frames))
+    if ckpt is not None and checkpoint_every and p.chunks_done % checkpoint_every == 0:
+        ckpt.save(p.chunks_done, state, {"chunks": p.chunks_done, "rows": p.rows_done}, primary=c.main_process)
+    elapsed = time.perf_counter() - p.start
+    if bar is not None:
+        bar.update(new_done - p.done_frames)
+        bar.set_postfix(fps=f"{(frames.sum() - p.frames_before) / elapsed / len(c.seeds):,.0f}",
+                        rl_test=f"{_nanmean(r.get('rl_test_return') for r in p.last.values()):.1f}",
+                        champion=f"{_nanmean(r.get('champion_test_return') for r in p.last.values()):.1f}",
+                        refresh=False)
+    elif c.progress is False:
+        _print_chunk(p.last, frames, p.frames_before, elapsed, p.compile_s)
+    p.done_frames = new_done
+    chunk_s = time.perf_counter() - t0
+    p.paused = (c.max_wall_s is not None and p.done_frames < c.config.frames
+                and time.perf_counter() - c.called + chunk_s > c.max_wall_s)
+    return state
+
+
+def _pause(c: "_Call", frames, wall, rate, logger, ckpt) -> dict:
+    """max_wall_s reached: the run is checkpointed (by the loop) and left to a resume."""
+    logger.close()
+    ckpt.close()
+    if c.progress is not None:
+        print(f"paused at {int(frames.min()):,} frames after {time.perf_counter() - c.called:.0f}s (max_wall_s "
+              f"{c.max_wall_s:g}); continue with: jerl train --resume {c.out_dir}", flush=True)
+    return {"algo": c.config.algo, "env": c.config.env, "seeds": c.seeds, "paused": True,
+            "frames": frames.tolist(), "wall_s": wall, "frames_per_s": rate,
+            "resume": f"jerl train --resume {c.out_dir}"}
+
+
+def _summarise(c: "_Call", p: _Progress, state, keys, frames, wall, rate, logger, ckpt) -> dict:
+    """Every run has its frames: the final greedy evaluation, the summary (final.json, written last: a run with
+    final.json is finished, and a resume leaves it alone) and the visit counts."""
     final = to_host(jax.jit(jax.vmap(lambda s, k: c.algo.evaluate(s, k, c.final_episodes)))(
         state, jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(keys)))
+    after_first = frames.sum() - p.frames_before - (p.first_chunk_frames or 0)
     summary = {
         "algo": c.config.algo, "env": c.config.env, "seeds": c.seeds,
         "frames": frames.tolist(), "generations": np.asarray(to_host(state.generation)).tolist(),
-        "devices": int(c.mesh.devices.size), "wall_s": wall, "first_chunk_s_incl_compile": compile_s,
+        "devices": int(c.mesh.devices.size), "wall_s": wall, "first_chunk_s_incl_compile": p.compile_s,
         "frames_per_s": rate,
         # Without the first chunk, which holds the compile: the figure that scales with devices.
-        "frames_per_s_after_first_chunk": (float((frames.sum() - frames_before - first_chunk_frames)
-                                                 / (wall - compile_s))
-                                           if first_chunk_frames is not None
-                                           and frames.sum() - frames_before > first_chunk_frames
+        "frames_per_s_after_first_chunk": (float(after_first / (wall - p.compile_s))
+                                           if p.first_chunk_frames is not None and after_first > 0
                                            else float("nan")),
         **{k: np.asarray(v).tolist() for k, v in final.items()},
         **{f"{k}_mean": _nanmean(np.asarray(v).reshape(-1)) for k, v in final.items()},
@@ -390,11 +415,11 @@ def _loop(c: "_Call", checkpoint_every, keys, ckpt, logger, state, chunks_done, 
         path = os.path.join(c.out_dir, "visits.npy")
         with writing("visit counts", path):
             np.save(path, np.asarray(to_host(state.visits)))   # [runs, 2, x, y]
-    logger.write_final(summary)          # last: a run with final.json is finished, and a resume leaves it alone
+    logger.write_final(summary)
     logger.close()
     if ckpt is not None:
         ckpt.close()
-    return state, summary
+    return summary
 
 
 def _where_good(ckpt) -> str:
