@@ -131,7 +131,8 @@ def list_() -> None:
     from jerl.config import field_names
     print("envs: " + ", ".join(envs.names()))
     print("algos: " + ", ".join(presets.names()))
-    print("config fields (--cfg): " + ", ".join(field_names()))
+    print("config fields (--cfg; env, algo and env_options have their own flags): "
+          + ", ".join(n for n in field_names() if n not in ("env", "algo", "env_options")))
 
 
 def _parse_config(items) -> dict:

@@ -26,3 +26,13 @@ def test_hparam_overrides_are_numbers():
     assert _parse_overrides(["theta=0.2", "td3.guide_weight=3"]) == {"theta": 0.2, "td3.guide_weight": 3.0}
     with pytest.raises(SystemExit, match="theta"):
         _parse_overrides(["theta=high"])
+
+
+def test_list_names_tasks_presets_and_every_settable_field(capsys):
+    from jerl.cli import list_
+    list_()
+    out = capsys.readouterr().out
+    assert "evorainbow-exp" in out and "trap-maze" in out
+    fields = out.split("own flags): ")[1]
+    assert "ea.pop_size" in fields and "surrogate.form" in fields and "frames" in fields
+    assert "env_options" not in fields and "algo" not in fields.split(", ")
