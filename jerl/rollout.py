@@ -134,7 +134,8 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
         states = jax.tree.map(lambda n, o: jnp.where(rows(live)(n), n, o), nxt, states)
         return t + 1, states, buf, acc, key
 
-    _, _, buf, acc, _ = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), states, buf, acc, k_loop))
+    with jax.named_scope("rollout"):      # names the step loop in profiles and HLO (benchmarks/kernels.py)
+        _, _, buf, acc, _ = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), states, buf, acc, k_loop))
     acc.pop("episode_return")
     return Trajectory(**buf, **acc)
 

@@ -104,3 +104,67 @@ def test_queue_plan_rates_by_name_with_a_bare_number_as_the_default():
     from tools.queue_plan import _by_name
     assert _by_name(["0.1", "ant=1.4"]) == {"default": 0.1, "ant": 1.4}
     assert _by_name(["td3=5300", "default=4000"]) == {"td3": 5300.0, "default": 4000.0}
+
+
+HLO = """HloModule m
+
+%fused_add (p0: f32[4]) -> f32[4] {
+  %p0 = f32[4]{0} parameter(0)
+  ROOT %add = f32[4]{0} add(%p0, %p0)
+}
+
+%body (arg: (s32[], f32[4])) -> (s32[], f32[4]) {
+  %arg = (s32[], f32[4]{0}) parameter(0)
+  %i = s32[] get-tuple-element(%arg), index=0
+  %x = f32[4]{0} get-tuple-element(%arg), index=1
+  %f1 = f32[4]{0} fusion(%x), kind=kLoop, calls=%fused_add
+  %gemm = (f32[4]{0}, s8[8]{0}) custom-call(%f1), custom_call_target="__cublas$gemm"
+  %one = s32[] constant(1)
+  %next = s32[] add(%i, %one)
+  ROOT %t = (s32[], f32[4]{0}) tuple(%next, %f1)
+}
+
+%cond (arg: (s32[], f32[4])) -> pred[] {
+  %arg = (s32[], f32[4]{0}) parameter(0)
+  %i = s32[] get-tuple-element(%arg), index=0
+  %n = s32[] constant(7)
+  ROOT %lt = pred[] compare(%i, %n), direction=LT
+}
+
+ENTRY %main (x: f32[4]) -> f32[4] {
+  %x = f32[4]{0} parameter(0)
+  %f0 = f32[4]{0} fusion(%x), kind=kLoop, calls=%fused_add
+  %zero = s32[] constant(0)
+  %init = (s32[], f32[4]{0}) tuple(%zero, %f0)
+  %w = (s32[], f32[4]{0}) while(%init), condition=%cond, body=%body, backend_config={"known_trip_count":{"n":"7"}}
+  ROOT %out = f32[4]{0} get-tuple-element(%w), index=1
+}
+"""
+
+
+def test_kernel_counts_of_a_hand_written_hlo_module():
+    from benchmarks.kernels import count_flat, launches, loop_tree, parse_hlo
+    comps, entry = parse_hlo(HLO)
+    assert entry == "main"
+    tree = loop_tree(comps, entry)
+    # Outside the loop one fusion; one iteration: a fusion, a cuBLAS call and the counter's add, plus the
+    # condition's compare. Parameters, tuples, get-tuple-elements and constants launch nothing.
+    assert tree["kernels_per_iteration"] == 1 and len(tree["loops"]) == 1
+    (loop,) = tree["loops"]
+    assert loop["trip_count"] == 7 and loop["kernels_per_iteration"] == 4 and launches(loop) == 4
+    assert count_flat(comps, entry) == 5
+
+
+def test_kernel_counts_find_jerls_named_loops():
+    import jax
+    import jax.numpy as jnp
+    from benchmarks.kernels import kernels, named_loops
+
+    def f(x, n):
+        with jax.named_scope("rollout"):
+            x = jax.lax.fori_loop(0, n, lambda i, x: jnp.sin(x) * 2.0 + jnp.cos(x), x)
+        with jax.named_scope("learner_updates"):
+            return jax.lax.fori_loop(0, n, lambda i, x: jnp.tanh(x @ x.T) @ x, x)
+    tree = kernels(f, jnp.ones((4, 4)), 3)
+    named = named_loops(tree)
+    assert set(named) == {"rollout", "learner_updates"} and all(v >= 1 for v in named.values())

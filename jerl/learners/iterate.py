@@ -18,6 +18,7 @@ def mean_over_updates(update, state, buffer: ReplayState, key, num_updates, batc
         state, m = update(state, replay_sample(buffer, k_batch, batch_size), k_update)
         return state, jax.tree.map(jnp.add, sums, m)
 
-    state, sums = jax.lax.fori_loop(0, num_updates, body, (state, zero))
+    with jax.named_scope("learner_updates"):      # names the update loop in profiles and HLO
+        state, sums = jax.lax.fori_loop(0, num_updates, body, (state, zero))
     n = jnp.maximum(num_updates, 1).astype(jnp.float32)
     return state, {k: v / n for k, v in sums.items()}

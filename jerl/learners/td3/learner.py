@@ -239,7 +239,8 @@ class TD3:
         zero = {"critic_loss": 0.0, "actor_loss": 0.0, **({"pevfa_loss": 0.0} if self.use_pevfa else {})}
         zero = jax.tree.map(lambda x: jnp.zeros((), jnp.float32), zero)
         full = num_updates // D
-        state, sums = jax.lax.fori_loop(0, full, group, (state, zero))
+        with jax.named_scope("learner_updates"):      # names the update loop in profiles and HLO
+            state, sums = jax.lax.fori_loop(0, full, group, (state, zero))
         # The leftover iterations (fewer than D; with D = 2 at most one, a policy iteration) run masked.
         for j in range(D - 1):
             i = full * D + j

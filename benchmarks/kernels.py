@@ -1,0 +1,233 @@
+"""How many kernels one env step, one learner update and one generation launch: read from the optimised HLO that
+XLA compiles for this device (issue 26, item 1). Every jerl program on a GPU is launch-bound, so the kernel count of
+a loop body times its trip count is what a step or an update costs; this says where those kernels are before any
+profile is taken, and after a change it says whether the change removed any.
+
+    python benchmarks/kernels.py --env ant --batch 26 --algos td3 evorainbow --seeds 3 --out kernels.json
+    python benchmarks/kernels.py --quick                 # pendulum, small sizes (a CPU smoke test)
+
+A kernel here is an instruction that launches device work: a fusion, a custom call (cuBLAS, cuDNN), or an op XLA
+left unfused; tuples, parameters, bitcasts and constants launch nothing, and ``while`` / ``conditional`` / ``call``
+count what they run. Each ``while`` loop is listed with its trip count where XLA knows it and the kernels of one
+iteration (its own, without the loops nested in it, which are listed below it). On a CPU the same HLO passes run
+with other fusion rules, so CPU counts show the structure, not the GPU's numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import envs  # noqa: E402
+from jerl import presets  # noqa: E402
+from jerl.algorithm import ERL  # noqa: E402
+from jerl.train import stack_hparams  # noqa: E402
+
+# Instructions that launch nothing themselves.
+FREE = {"parameter", "get-tuple-element", "tuple", "bitcast", "constant", "after-all", "add-dependency",
+        "opt-barrier", "partition-id", "replica-id", "get-dimension-size"}
+CONTROL = {"while", "conditional", "call"}
+_INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=\s*(.*)$")
+_CALLS = re.compile(r"\b(calls|body|condition|to_apply|true_computation|false_computation)=%?([\w.\-]+)")
+_BRANCHES = re.compile(r"branch_computations=\{([^}]*)\}")
+_TRIP = re.compile(r'"known_trip_count"\s*:\s*\{\s*"n"\s*:\s*"(\d+)"')
+_OP_NAME = re.compile(r'op_name="([^"]*)"')
+# jerl's named loops (jax.named_scope in jerl.rollout and the learners): one env step of the whole batch, and one
+# learner update.
+NAMED = ("rollout", "learner_updates")
+
+
+def _opcode(rest: str) -> str:
+    """The opcode of an instruction's right-hand side ``<shape> <opcode>(...)``; a tuple shape has parentheses."""
+    i = 0
+    if rest.startswith("("):
+        depth = 0
+        for i, ch in enumerate(rest):
+            depth += ch == "("
+            depth -= ch == ")"
+            if depth == 0:
+                break
+        i += 1
+    else:
+        i = rest.find(" ")
+    m = re.match(r"\s*([\w\-]+)\(", rest[i:])
+    return m.group(1) if m else ""
+
+
+def parse_hlo(text: str) -> tuple[dict, str]:
+    """``{computation: [(opcode, {role: callee}, attrs)]}`` and the entry computation's name."""
+    comps, entry, current = {}, None, None
+    for line in text.splitlines():
+        if not line.startswith(" ") and line.rstrip().endswith("{"):
+            head = line.split("(")[0].split("{")[0].strip()
+            is_entry = head.startswith("ENTRY")
+            current = head.replace("ENTRY", "").strip().lstrip("%").split()[0]
+            comps[current] = []
+            if is_entry:
+                entry = current
+            continue
+        if line.startswith("}"):
+            current = None
+            continue
+        m = _INSTR.match(line) if current else None
+        if not m:
+            continue
+        rest = m.group(2)
+        callees = {role: name for role, name in _CALLS.findall(rest)}
+        branches = _BRANCHES.search(rest)
+        if branches:
+            callees["branches"] = [b.strip().lstrip("%") for b in branches.group(1).split(",") if b.strip()]
+        comps[current].append((_opcode(rest), callees, rest))
+    if entry is None:
+        raise ValueError("no ENTRY computation in the HLO text")
+    return comps, entry
+
+
+def loop_tree(comps: dict, name: str, depth: int = 0, trip=None) -> dict:
+    """Kernels of one pass through computation ``name`` (nested loops not included) and its loops, recursively."""
+    own, loops = 0, []
+
+    def visit(comp):
+        nonlocal own
+        for op, callees, rest in comps.get(comp, []):
+            if op == "while":
+                t = _TRIP.search(rest)
+                body = loop_tree(comps, callees["body"], depth + 1, int(t.group(1)) if t else None)
+                body["kernels_per_iteration"] += count_flat(comps, callees["condition"])
+                name = _OP_NAME.search(rest)
+                # The loop's own op is named ".../<scope>/while", or ".../vmap(<scope>)/while" under vmap (ops
+                # nested in it carry the scope further up their path).
+                path = re.sub(r"vmap\(|\)", "", name.group(1)) if name else ""
+                # jerl's loops have traced bounds; a fixed-trip loop under the scope is a helper's (a PRNG's rounds).
+                body["name"] = next((n for n in NAMED if path.endswith(f"/{n}/while") and not t), "")
+                loops.append(body)
+            elif op == "conditional":
+                branches = callees.get("branches") or [callees[k] for k in ("true_computation", "false_computation")
+                                                       if k in callees]
+                # The branch taken runs; count the dearest (a bound, not an average).
+                own += max((count_flat(comps, b) for b in branches), default=0)
+                loops.extend(lp for b in branches for lp in loop_tree(comps, b, depth)["loops"])
+            elif op == "call":
+                visit(callees["to_apply"])
+            elif op and op not in FREE:
+                own += 1
+    visit(name)
+    return {"computation": name, "depth": depth, "trip_count": trip, "kernels_per_iteration": own, "loops": loops}
+
+
+def count_flat(comps: dict, name: str) -> int:
+    """Kernels of one pass through ``name`` including one iteration of every loop in it."""
+    tree = loop_tree(comps, name)
+
+    def total(t):
+        return t["kernels_per_iteration"] + sum(total(lp) for lp in t["loops"])
+    return total(tree)
+
+
+def kernels(fn, *args) -> dict:
+    """The loop tree of ``jax.jit(fn)`` compiled for ``args`` on the default device."""
+    text = jax.jit(fn).lower(*args).compile().as_text()
+    comps, entry = parse_hlo(text)
+    tree = loop_tree(comps, entry)
+    tree["kernels_one_pass"] = count_flat(comps, entry)
+    return tree
+
+
+def _lines(tree: dict, label: str) -> list[str]:
+    out = [f"{label}: {tree['kernels_per_iteration']} kernels outside loops, {tree['kernels_one_pass']} with one "
+           "iteration of every loop"]
+
+    def walk(t):
+        # Loops of one shape side by side (a PRNG's rounds on a CPU, say) are shown once, with their number.
+        shown = {}
+        for lp in t["loops"]:
+            key = (lp["trip_count"], lp["kernels_per_iteration"], lp["name"], bool(lp["loops"]))
+            if lp["loops"] or lp["name"] or key not in shown:
+                shown[key if not (lp["loops"] or lp["name"]) else id(lp)] = [lp, 1]
+            else:
+                shown[key][1] += 1
+        for lp, n in shown.values():
+            trip = lp["trip_count"] if lp["trip_count"] is not None else "dynamic"
+            label = f" [{lp['name']}]" if lp["name"] else ""
+            times = f"{n} x " if n > 1 else ""
+            out.append(f"{'  ' * lp['depth']}{times}while{label} (trips {trip}): {lp['kernels_per_iteration']} "
+                       "kernels per iteration")
+            walk(lp)
+    walk(tree)
+    return out
+
+
+def launches(loop: dict) -> int:
+    """Kernels of one iteration of ``loop`` with its nested loops run their trip counts (a dynamic one once)."""
+    return loop["kernels_per_iteration"] + sum((lp["trip_count"] or 1) * launches(lp) for lp in loop["loops"])
+
+
+def named_loops(tree: dict) -> dict:
+    """``{name: kernels of one iteration, nested loops included}`` of jerl's named loops in ``tree`` (the first
+    of each name)."""
+    out = {}
+
+    def walk(t):
+        for lp in t["loops"]:
+            if lp.get("name") and lp["name"] not in out:
+                out[lp["name"]] = launches(lp)
+            walk(lp)
+    walk(tree)
+    return out
+
+
+def measure(env_name: str, batch: int, algos: list[str], seeds: int, overrides: dict) -> dict:
+    env = envs.make(env_name, **overrides.get("env_kwargs", {}))
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+    actions = jnp.zeros((batch, env.spec.action_size))
+    result = {"device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "env": env_name,
+              "batch": batch, "seeds": seeds, "programs": {}}
+    result["programs"]["env_step"] = kernels(jax.vmap(env.step), states, actions)
+    for algo in algos:
+        config, hp = presets.make(algo, env_name, **overrides.get("config", {}))
+        erl = ERL(config)
+        keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+        s = jax.jit(jax.vmap(erl.init))(keys, stack_hparams([hp] * seeds))
+        tree = kernels(jax.vmap(erl.step), s)
+        tree["named"] = named_loops(tree)
+        result["programs"][f"{algo}_generation"] = tree
+    return result
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="ant")
+    p.add_argument("--batch", type=int, default=26)
+    p.add_argument("--algos", nargs="*", default=["td3", "evorainbow"])
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--quick", action="store_true", help="pendulum, batch 4, small networks: a CPU smoke test")
+    p.add_argument("--out", default=None)
+    a = p.parse_args()
+    overrides = {}
+    if a.quick:
+        a.env, a.batch, a.seeds = "pendulum", 4, 2
+        overrides["config"] = dict(learner=dict(hidden=(8, 8), critic_hidden=(8, 8)), buffer_size=10_000)
+    r = measure(a.env, a.batch, a.algos, a.seeds, overrides)
+    print(f"{r['env']} on {r['device']} (jax {r['jax']}), env batch {r['batch']}, {r['seeds']} vmapped seeds")
+    for name, tree in r["programs"].items():
+        print("\n".join(_lines(tree, name)))
+    print("\n| program | kernels per env step (rollout iteration) | kernels per update |\n|---|---|---|")
+    print(f"| raw env step, batch {r['batch']} | {r['programs']['env_step']['kernels_one_pass']} | |")
+    for name, tree in r["programs"].items():
+        if "named" in tree:
+            print(f"| {name} | {tree['named'].get('rollout', '')} | {tree['named'].get('learner_updates', '')} |")
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(r, f, indent=1)
+        print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
