@@ -111,9 +111,10 @@ def loop_tree(comps: dict, name: str, depth: int = 0, trip=None) -> dict:
             elif op == "conditional":
                 branches = callees.get("branches") or [callees[k] for k in ("true_computation", "false_computation")
                                                        if k in callees]
+                trees = [loop_tree(comps, b, depth) for b in branches]
                 # The branch taken runs; count the dearest (a bound, not an average).
-                own += max((count_flat(comps, b) for b in branches), default=0)
-                loops.extend(lp for b in branches for lp in loop_tree(comps, b, depth)["loops"])
+                own += max((_one_pass(t) for t in trees), default=0)
+                loops.extend(lp for t in trees for lp in t["loops"])
             elif op == "call":
                 visit(callees["to_apply"])
             elif op and op not in FREE:
@@ -122,13 +123,13 @@ def loop_tree(comps: dict, name: str, depth: int = 0, trip=None) -> dict:
     return {"computation": name, "depth": depth, "trip_count": trip, "kernels_per_iteration": own, "loops": loops}
 
 
+def _one_pass(tree: dict) -> int:
+    return tree["kernels_per_iteration"] + sum(_one_pass(lp) for lp in tree["loops"])
+
+
 def count_flat(comps: dict, name: str) -> int:
     """Kernels of one pass through ``name`` including one iteration of every loop in it."""
-    tree = loop_tree(comps, name)
-
-    def total(t):
-        return t["kernels_per_iteration"] + sum(total(lp) for lp in t["loops"])
-    return total(tree)
+    return _one_pass(loop_tree(comps, name))
 
 
 def kernels(fn, *args) -> dict:
@@ -145,15 +146,16 @@ def _lines(tree: dict, label: str) -> list[str]:
            "iteration of every loop"]
 
     def walk(t):
-        # Loops of one shape side by side (a PRNG's rounds on a CPU, say) are shown once, with their number.
-        shown = {}
+        # Plain loops of one shape (a PRNG's rounds on a CPU, say) are shown once, with their number.
+        shown = []                      # [loop, how many, shape or None]
         for lp in t["loops"]:
-            key = (lp["trip_count"], lp["kernels_per_iteration"], lp["name"], bool(lp["loops"]))
-            if lp["loops"] or lp["name"] or key not in shown:
-                shown[key if not (lp["loops"] or lp["name"]) else id(lp)] = [lp, 1]
+            shape = None if lp["loops"] or lp["name"] else (lp["trip_count"], lp["kernels_per_iteration"])
+            same = next((item for item in shown if shape is not None and item[2] == shape), None)
+            if same:
+                same[1] += 1
             else:
-                shown[key][1] += 1
-        for lp, n in shown.values():
+                shown.append([lp, 1, shape])
+        for lp, n, _ in shown:
             trip = lp["trip_count"] if lp["trip_count"] is not None else "dynamic"
             label = f" [{lp['name']}]" if lp["name"] else ""
             times = f"{n} x " if n > 1 else ""
@@ -184,7 +186,7 @@ def named_loops(tree: dict) -> dict:
 
 
 def measure(env_name: str, batch: int, algos: list[str], seeds: int, overrides: dict) -> dict:
-    env = envs.make(env_name, **overrides.get("env_kwargs", {}))
+    env = envs.make(env_name)
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
     actions = jnp.zeros((batch, env.spec.action_size))
     result = {"device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "env": env_name,

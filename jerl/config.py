@@ -139,14 +139,21 @@ def _fields_help() -> str:
 def _nest(dotted: dict) -> dict:
     """``{"ea.pop_size": 10, "frames": 5}`` -> ``{"ea": {"pop_size": 10}, "frames": 5}``; a flat name of the
     old layout is refused with its new path."""
+    for key in dotted:
+        head, dot, _ = key.partition(".")
+        if key in FLAT_FIELDS:
+            raise ValueError(f"config field {key!r} is now {FLAT_FIELDS[key]!r} (the components' fields are dotted)")
+        if dot and head not in COMPONENTS:
+            raise ValueError(f"unknown config field {key!r}: {_fields_help()}")
+    return _group(dotted)
+
+
+def _group(dotted: dict) -> dict:
+    """Dotted component paths gathered into one dict per component; other keys as they are."""
     out: dict = {}
     for key, value in dotted.items():
         head, dot, tail = key.partition(".")
-        if key in FLAT_FIELDS:
-            raise ValueError(f"config field {key!r} is now {FLAT_FIELDS[key]!r} (the components' fields are dotted)")
-        if dot:
-            if head not in COMPONENTS:
-                raise ValueError(f"unknown config field {key!r}: {_fields_help()}")
+        if dot and head in COMPONENTS:
             out.setdefault(head, {})[tail] = value
         else:
             out[key] = value
@@ -180,14 +187,7 @@ def _unflatten(d: dict) -> dict:
             dotted[FLAT_FIELDS[key]] = value
         else:
             dotted[key] = value
-    out: dict = {}
-    for key, value in dotted.items():
-        head, dot, tail = key.partition(".")
-        if dot and head in COMPONENTS:
-            out.setdefault(head, {})[tail] = value
-        else:
-            out[key] = value
-    return out
+    return _group(dotted)
 
 
 def _check_run(c: Config) -> None:
