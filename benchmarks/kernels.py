@@ -167,7 +167,8 @@ def _lines(tree: dict, label: str) -> list[str]:
 
 
 def launches(loop: dict) -> int:
-    """Kernels of one iteration of ``loop`` with its nested loops run their trip counts (a dynamic one once)."""
+    """Kernels of one iteration of ``loop`` (or one pass of a program) with its nested loops run their trip counts
+    (a dynamic one once)."""
     return loop["kernels_per_iteration"] + sum((lp["trip_count"] or 1) * launches(lp) for lp in loop["loops"])
 
 
@@ -192,6 +193,7 @@ def measure(env_name: str, batch: int, algos: list[str], seeds: int, overrides: 
     result = {"device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "env": env_name,
               "batch": batch, "seeds": seeds, "programs": {}}
     result["programs"]["env_step"] = kernels(jax.vmap(env.step), states, actions)
+    result["programs"]["env_step"]["launches"] = launches(result["programs"]["env_step"])
     for algo in algos:
         config, hp = presets.make(algo, env_name, **overrides.get("config", {}))
         erl = ERL(config)
@@ -199,6 +201,9 @@ def measure(env_name: str, batch: int, algos: list[str], seeds: int, overrides: 
         s = jax.jit(jax.vmap(erl.init))(keys, stack_hparams([hp] * seeds))
         tree = kernels(jax.vmap(erl.step), s)
         tree["named"] = named_loops(tree)
+        # TD3 runs ``policy_delay`` gradient iterations per trip of its update loop (the policy step is static
+        # structure); the other learners one.
+        tree["updates_per_trip"] = int(getattr(erl.learner, "policy_delay", 1))
         result["programs"][f"{algo}_generation"] = tree
     return result
 
@@ -220,11 +225,18 @@ def main():
     print(f"{r['env']} on {r['device']} (jax {r['jax']}), env batch {r['batch']}, {r['seeds']} vmapped seeds")
     for name, tree in r["programs"].items():
         print("\n".join(_lines(tree, name)))
-    print("\n| program | kernels per env step (rollout iteration) | kernels per update |\n|---|---|---|")
-    print(f"| raw env step, batch {r['batch']} | {r['programs']['env_step']['kernels_one_pass']} | |")
+    # Both columns count launches: every nested loop (MJX's substeps and solver, a CPU's PRNG rounds) run its trip
+    # count, so the rollout's column is comparable with the raw step's.
+    raw = r["programs"]["env_step"]["launches"]
+    print("\n| program | kernels per env step (rollout iteration) | vs raw step | kernels per gradient update |"
+          "\n|---|---|---|---|")
+    print(f"| raw env step, batch {r['batch']} | {raw} | 1.00 | |")
     for name, tree in r["programs"].items():
         if "named" in tree:
-            print(f"| {name} | {tree['named'].get('rollout', '')} | {tree['named'].get('learner_updates', '')} |")
+            step, upd = tree["named"].get("rollout"), tree["named"].get("learner_updates")
+            per_update = f"{upd / tree['updates_per_trip']:.0f}" if upd else ""
+            print(f"| {name} | {step or ''} | {step / raw:.2f} | {per_update} |" if step else
+                  f"| {name} | | | {per_update} |")
     if a.out:
         with open(a.out, "w") as f:
             json.dump(r, f, indent=1)
