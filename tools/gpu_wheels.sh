@@ -10,7 +10,7 @@ set -euo pipefail
 top=$(git rev-parse --show-toplevel)
 cd "$top"
 bash ../shared/device/wheels.sh tyro tqdm typeguard docstring-parser evorl-jax==0.1.1 omegaconf==2.3.1 \
-  rejax==0.1.3 distrax==0.1.9 tensorflow-probability==0.25.0 dm-tree==0.1.10 decorator gast | tail -1 > /dev/null
+  rejax==0.1.3 distrax==0.1.9 tfp-nightly==0.26.0.dev20261128 dm-tree==0.1.10 decorator gast | tail -1 > /dev/null
 python3 -m pip wheel -q --no-deps antlr4-python3-runtime==4.9.3 -w .whl
 ls .whl | wc -l | xargs echo "wheels in .whl/:"
 # The Meta-World ports read metaworld's task XMLs; its 37 MB wheel does not fit the device tool's 64 MiB beside .whl,
