@@ -42,6 +42,15 @@ _OP_NAME = re.compile(r'op_name="([^"]*)"')
 # jerl's named loops (jax.named_scope in jerl.rollout and the learners): one env step of the whole batch, and one
 # learner update.
 NAMED = ("rollout", "learner_updates")
+# The parts of those loops, named where jerl defines them (jax.named_scope: the rollout body's blocks in
+# jerl.rollout; the losses, ``adam``, ``blend`` and ``replay_sample`` as decorators): each kernel of a named loop
+# is put under the first of these on its op_name path, PRNG work outside them under "prng", and the rest
+# (the loop's own bookkeeping, copies XLA adds without a name) under "other".
+PARTS = ("policy", "env_step", "record", "episode_sums", "mask_states", "replay_sample", "critic_loss",
+         "actor_loss", "guided_actor_loss", "pevfa_loss", "policy_and_representation_loss", "temperature_loss",
+         "q_loss", "adam", "blend")
+_PRNG = ("_threefry", "_randint", "_normal", "_uniform", "_random_bits", "_split", "_fold_in", "threefry")
+_WRAPPER = re.compile(r"[\w.\-]+\(|\)")
 
 
 def _opcode(rest: str) -> str:
@@ -107,6 +116,10 @@ def loop_tree(comps: dict, name: str, depth: int = 0, trip=None) -> dict:
                 path = re.sub(r"vmap\(|\)", "", name.group(1)) if name else ""
                 # jerl's loops have traced bounds; a fixed-trip loop under the scope is a helper's (a PRNG's rounds).
                 body["name"] = next((n for n in NAMED if path.endswith(f"/{n}/while") and not t), "")
+                if body["name"]:
+                    body["parts"] = parts(comps, callees["body"], body["name"])
+                    for k, v in parts(comps, callees["condition"], body["name"]).items():
+                        body["parts"][k] = body["parts"].get(k, 0) + v
                 loops.append(body)
             elif op == "conditional":
                 branches = callees.get("branches") or [callees[k] for k in ("true_computation", "false_computation")
@@ -121,6 +134,50 @@ def loop_tree(comps: dict, name: str, depth: int = 0, trip=None) -> dict:
                 own += 1
     visit(name)
     return {"computation": name, "depth": depth, "trip_count": trip, "kernels_per_iteration": own, "loops": loops}
+
+
+def part_of(rest: str, anchor: str) -> str:
+    """Which of ``PARTS`` an instruction (its right-hand side) belongs to inside the loop named ``anchor``."""
+    m = _OP_NAME.search(rest)
+    if not m:
+        return "other"
+    path = _WRAPPER.sub("", m.group(1)).split("/")
+    # What follows the anchor's ``while/body`` (or ``while/cond``); the whole path where the anchor is not on it.
+    cut = max((i for i, seg in enumerate(path) if seg == anchor), default=-1)
+    path = path[cut + 1:]
+    part = next((seg for seg in path if seg in PARTS), None)
+    if part:
+        return part
+    return "prng" if any(seg.startswith(_PRNG) for seg in path) else "other"
+
+
+def parts(comps: dict, name: str, anchor: str) -> dict:
+    """``{part: launches}`` of one pass through computation ``name`` (nested loops at their trip counts, a dynamic
+    one once; a conditional's dearest branch), each kernel under ``part_of`` its instruction; a nested loop, a
+    conditional and a call are looked into, so their kernels go where their own instructions' names say."""
+    out = {}
+
+    def add(d, mult=1):
+        for k, v in d.items():
+            out[k] = out.get(k, 0) + mult * v
+
+    for op, callees, rest in comps.get(name, []):
+        if op == "while":
+            t = _TRIP.search(rest)
+            n = int(t.group(1)) if t else 1
+            add(parts(comps, callees["body"], anchor), n)
+            add(parts(comps, callees["condition"], anchor), n)
+        elif op == "conditional":
+            branches = callees.get("branches") or [callees[k] for k in ("true_computation", "false_computation")
+                                                   if k in callees]
+            counted = [parts(comps, b, anchor) for b in branches]
+            if counted:
+                add(max(counted, key=lambda d: sum(d.values())))
+        elif op == "call":
+            add(parts(comps, callees["to_apply"], anchor))
+        elif op and op not in FREE:
+            add({part_of(rest, anchor): 1})
+    return out
 
 
 def _one_pass(tree: dict) -> int:
@@ -172,6 +229,19 @@ def launches(loop: dict) -> int:
     return loop["kernels_per_iteration"] + sum((lp["trip_count"] or 1) * launches(lp) for lp in loop["loops"])
 
 
+def named_parts(tree: dict) -> dict:
+    """``{name: {part: launches of one iteration}}`` of jerl's named loops in ``tree`` (the first of each name)."""
+    out = {}
+
+    def walk(t):
+        for lp in t["loops"]:
+            if lp.get("name") and lp["name"] not in out:
+                out[lp["name"]] = lp.get("parts", {})
+            walk(lp)
+    walk(tree)
+    return out
+
+
 def named_loops(tree: dict) -> dict:
     """``{name: kernels of one iteration, nested loops included}`` of jerl's named loops in ``tree`` (the first
     of each name)."""
@@ -201,6 +271,7 @@ def measure(env_name: str, batch: int, algos: list[str], seeds: int, overrides: 
         s = jax.jit(jax.vmap(erl.init))(keys, stack_hparams([hp] * seeds))
         tree = kernels(jax.vmap(erl.step), s)
         tree["named"] = named_loops(tree)
+        tree["named_parts"] = named_parts(tree)
         # TD3 runs ``policy_delay`` gradient iterations per trip of its update loop (the policy step is static
         # structure); the other learners one.
         tree["updates_per_trip"] = int(getattr(erl.learner, "policy_delay", 1))
@@ -237,6 +308,13 @@ def main():
             per_update = f"{upd / tree['updates_per_trip']:.0f}" if upd else ""
             print(f"| {name} | {step or ''} | {step / raw:.2f} | {per_update} |" if step else
                   f"| {name} | | | {per_update} |")
+    # Where the kernels of one rollout step and one loop trip of the learner go (item 1: how much of a step is the
+    # env, the policy of all members, the masking and the recording).
+    for name, tree in r["programs"].items():
+        for loop, counted in tree.get("named_parts", {}).items():
+            total = sum(counted.values()) or 1
+            print(f"\n{name}, one iteration of [{loop}]: " + ", ".join(
+                f"{k} {v} ({100 * v / total:.0f}%)" for k, v in sorted(counted.items(), key=lambda kv: -kv[1])))
     if a.out:
         with open(a.out, "w") as f:
             json.dump(r, f, indent=1)

@@ -15,6 +15,7 @@ def flatten(tree: Any) -> tuple[jax.Array, Callable[[jax.Array], Any]]:
     return ravel_pytree(tree)
 
 
+@jax.named_scope("blend")
 def blend(a: Any, b: Any, tau) -> Any:
     """tau * a + (1 - tau) * b leafwise (soft target update when tau is small; the genetic soft update)."""
     return jax.tree.map(lambda x, y: tau * x + (1 - tau) * y, a, b)

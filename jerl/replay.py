@@ -73,6 +73,7 @@ def replay_add(state: ReplayState, rows: Any, mask: jax.Array) -> ReplayState:
                          size=jnp.minimum(state.size + count, capacity))
 
 
+@jax.named_scope("replay_sample")
 def replay_sample(state: ReplayState, key: jax.Array, batch_size: int) -> Any:
     """Uniform draw (with replacement) over the filled rows [0, size).
 

@@ -105,33 +105,39 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
 
     def body(carry):
         t, states, buf, acc, key = carry
+        # The scopes name the parts of a step in profiles and HLO (benchmarks/kernels.py --by-scope); metadata only.
         key, k_act = jax.random.split(key)
         live = active(t, acc)
-        action = policy(states.obs, k_act)
-        nxt = jax.vmap(env.step)(states, action)
+        with jax.named_scope("policy"):
+            action = policy(states.obs, k_act)
+        with jax.named_scope("env_step"):
+            nxt = jax.vmap(env.step)(states, action)
         row = dict(obs=states.obs, action=action, reward=nxt.reward, next_obs=nxt.obs,
                    terminated=nxt.terminated, truncated=nxt.truncated, valid=live)
-        buf = jax.tree.map(lambda b, r: b.at[t].set(r[:record].astype(b.dtype)), buf, row)
+        with jax.named_scope("record"):
+            buf = jax.tree.map(lambda b, r: b.at[t].set(r[:record].astype(b.dtype)), buf, row)
         r = jnp.where(live, nxt.reward, 0.0)
         rows = lambda mask: (lambda x: mask.reshape((-1,) + (1,) * (x.ndim - 1)))
         finished = live & nxt.done
         episode_return = acc["episode_return"] + r
-        acc = dict(
-            returns=acc["returns"] + r,
-            discounted=acc["discounted"] + gamma ** t * r,
-            length=acc["length"] + live.astype(jnp.int32),
-            ended=acc["ended"] | (finished & ~restart),
-            final_obs=jnp.where(rows(live)(nxt.obs), nxt.obs, acc["final_obs"]),
-            completed=acc["completed"] + finished.astype(jnp.int32),
-            completed_return=acc["completed_return"] + jnp.where(finished, episode_return, 0.0),
-            episode_return=jnp.where(finished, 0.0, episode_return),
-            success=acc["success"] | ((live & (nxt.info["success"] > 0)) if "success" in nxt.info else False),
-            final_distance=jnp.where(live, _distance(nxt.info, batch), acc["final_distance"]),
-        )
+        with jax.named_scope("episode_sums"):
+            acc = dict(
+                returns=acc["returns"] + r,
+                discounted=acc["discounted"] + gamma ** t * r,
+                length=acc["length"] + live.astype(jnp.int32),
+                ended=acc["ended"] | (finished & ~restart),
+                final_obs=jnp.where(rows(live)(nxt.obs), nxt.obs, acc["final_obs"]),
+                completed=acc["completed"] + finished.astype(jnp.int32),
+                completed_return=acc["completed_return"] + jnp.where(finished, episode_return, 0.0),
+                episode_return=jnp.where(finished, 0.0, episode_return),
+                success=acc["success"] | ((live & (nxt.info["success"] > 0)) if "success" in nxt.info else False),
+                final_distance=jnp.where(live, _distance(nxt.info, batch), acc["final_distance"]),
+            )
         # Members that are done keep their last state (stepping a fallen robot on can only produce garbage),
         # except restarting ones, which go back to their first state.
-        nxt = jax.tree.map(lambda f, n: jnp.where(rows(finished & restart)(n), f, n), first, nxt)
-        states = jax.tree.map(lambda n, o: jnp.where(rows(live)(n), n, o), nxt, states)
+        with jax.named_scope("mask_states"):
+            nxt = jax.tree.map(lambda f, n: jnp.where(rows(finished & restart)(n), f, n), first, nxt)
+            states = jax.tree.map(lambda n, o: jnp.where(rows(live)(n), n, o), nxt, states)
         return t + 1, states, buf, acc, key
 
     with jax.named_scope("rollout"):      # names the step loop in profiles and HLO (benchmarks/kernels.py)

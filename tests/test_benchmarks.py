@@ -168,3 +168,54 @@ def test_kernel_counts_find_jerls_named_loops():
     tree = kernels(f, jnp.ones((4, 4)), 3)
     named = named_loops(tree)
     assert set(named) == {"rollout", "learner_updates"} and all(v >= 1 for v in named.values())
+
+
+def test_kernel_parts_follow_the_op_name_after_the_named_loop():
+    from benchmarks.kernels import part_of
+    name = lambda path: f'f32[4]{{0}} fusion(%x), kind=kLoop, calls=%f, metadata={{op_name="{path}"}}'
+    assert part_of(name("jit(step)/vmap(rollout)/while/body/policy/_normal/_threefry_split/add"), "rollout") == "policy"
+    assert part_of(name("jit(step)/learner_updates/while/body/transpose(jvp(critic_loss))/TwinQ/dot_general"),
+                   "learner_updates") == "critic_loss"
+    assert part_of(name("jit(step)/learner_updates/while/body/_threefry_split/shift_right"), "learner_updates") == "prng"
+    # A part's name before the loop is not the kernel's part inside it; no name at all is the loop's own work.
+    assert part_of(name("jit(step)/blend/learner_updates/while/body/add"), "learner_updates") == "other"
+    assert part_of("f32[4]{0} copy(%x)", "rollout") == "other"
+
+
+def test_kernel_parts_of_a_named_loop_add_up_to_its_count():
+    import jax
+    import jax.numpy as jnp
+    from benchmarks.kernels import kernels, named_loops, named_parts
+
+    def body(i, x):
+        with jax.named_scope("policy"):
+            a = jnp.tanh(x @ x.T)
+        with jax.named_scope("env_step"):
+            return jnp.sin(a) * 2.0 + jnp.cos(x)
+
+    def f(x, n):
+        with jax.named_scope("rollout"):
+            return jax.lax.fori_loop(0, n, body, x)
+    tree = kernels(f, jnp.ones((4, 4)), 3)
+    counted = named_parts(tree)["rollout"]
+    assert {"policy", "env_step"} <= set(counted)
+    assert sum(counted.values()) == named_loops(tree)["rollout"]
+
+
+def test_concurrency_rows_sum_each_copys_own_rate():
+    from benchmarks.concurrency import summarise
+    one = summarise(1, [{"frames": 3000, "wall_s": 1.5}], None)
+    assert one["frames_per_s_total"] == 2000 and one["vs_one_copy"] == 1 and one["efficiency"] == 1
+    # Two copies at 1,500 and 1,000 frames/s: 2,500 in all, 1.25x one copy, 0.625 of perfect sharing.
+    two = summarise(2, [{"frames": 3000, "wall_s": 2.0}, {"frames": 2000, "wall_s": 2.0}], 2000)
+    assert two["frames_per_s_total"] == 2500 and two["vs_one_copy"] == 1.25 and two["efficiency"] == 0.625
+    assert two["wall_s"] == 2.0
+
+
+def test_concurrency_refuses_bad_input_naming_the_flag():
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "concurrency.py"), "--copies", "0"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--copies must be whole numbers >= 1" in proc.stderr
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "concurrency.py"), "--env", "pendulum",
+                           "--cfg", "no_such_field=1"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "no_such_field" in proc.stderr

@@ -16,6 +16,7 @@ def adam(max_norm=1.0) -> optax.GradientTransformation:
     return optax.flatten(optax.chain(optax.clip_by_global_norm(max_norm), optax.scale_by_adam(eps=1e-8)))
 
 
+@jax.named_scope("adam")
 def adam_step(params, grads, opt_state, lr, max_norm):
     """One step of ``adam(max_norm)`` with the (traced) learning rate ``lr``: (params, optimiser state)."""
     updates, opt_state = adam(max_norm).update(grads, opt_state, params)

@@ -21,6 +21,7 @@ def td_target(reward, terminated, gamma, next_q):
     return jax.lax.stop_gradient(reward + gamma * bootstrap)
 
 
+@jax.named_scope("q_loss")
 def q_loss(online, target, batch, gamma, q_values):
     """``online`` and ``target`` are ``(shared, head)`` pairs; ``q_values(shared, head, obs) -> [B, A]``."""
     next_q = q_values(*target, batch["next_obs"])

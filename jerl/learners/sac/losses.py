@@ -55,6 +55,7 @@ def sample_action(arch, shared, actor, log_std_head, obs, key):
     return tanh_gaussian_sample(mean, log_std, jax.random.normal(key, mean.shape))
 
 
+@jax.named_scope("critic_loss")
 def critic_loss(critic_params, state, batch, key, hp, arch, critic):
     """Twin-Q regression onto the soft clipped double-Q target
     ``y = r + gamma (1 - terminated) (min_i Q_target_i(s', a') - alpha log pi(a'|s'))`` with ``a' ~ pi(.|s')`` drawn
@@ -67,6 +68,7 @@ def critic_loss(critic_params, state, batch, key, hp, arch, critic):
     return jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2)
 
 
+@jax.named_scope("actor_loss")
 def actor_loss(policy, critic_params, log_alpha, batch, key, arch, critic):
     """``mean(alpha log pi(a|s) - min_i Q_i(s, a))``, a ~ pi(.|s) reparameterised; ``policy`` is
     ``(actor, log_std_head, shared)`` (differentiated together). The aux output is log pi(a|s) per row, for the
@@ -78,6 +80,7 @@ def actor_loss(policy, critic_params, log_alpha, batch, key, arch, critic):
     return jnp.mean(alpha * logp - jnp.minimum(q1, q2)), logp
 
 
+@jax.named_scope("temperature_loss")
 def temperature_loss(log_alpha, logp, target_entropy):
     """``mean(-alpha (log pi + target_entropy))``: its gradient raises alpha while the policy's entropy estimate
     ``-log pi`` is below ``target_entropy`` and lowers it while above."""

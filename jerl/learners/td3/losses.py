@@ -12,6 +12,7 @@ def td_target(reward, terminated, gamma, next_q):
     return jax.lax.stop_gradient(reward + gamma * (1.0 - terminated.astype(jnp.float32)) * next_q)
 
 
+@jax.named_scope("critic_loss")
 def critic_loss(critic_params, state, batch, key, hp, arch, critic):
     """Twin-Q regression onto the clipped double-Q target with target policy smoothing."""
     noise = jnp.clip(hp.policy_noise * jax.random.normal(key, batch["action"].shape),
@@ -23,11 +24,13 @@ def critic_loss(critic_params, state, batch, key, hp, arch, critic):
     return jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2)
 
 
+@jax.named_scope("actor_loss")
 def actor_loss(actor_params, shared, critic_params, batch, arch, critic):
     q1, _ = critic.apply(critic_params, batch["obs"], arch.act(shared, actor_params, batch["obs"]))
     return -jnp.mean(q1)
 
 
+@jax.named_scope("guided_actor_loss")
 def guided_actor_loss(actor_params, shared, critic_params, batch, arch, critic, guide, weight):
     """Elite Policy Guide (PGPS-style imitation): the TD3 actor loss plus
     weight * mean ||pi_RL(s) - pi_elite(s)||^2, the elite's actions held fixed."""
@@ -37,6 +40,7 @@ def guided_actor_loss(actor_params, shared, critic_params, batch, arch, critic, 
     return actor_loss(actor_params, shared, critic_params, batch, arch, critic) + weight * imitation
 
 
+@jax.named_scope("pevfa_loss")
 def pevfa_loss(pevfa_params, state, head, batch, hp, arch, pevfa):
     """TD regression of Q(s, a, W) for one head W, bootstrapping with that head's own action (as the release:
     online representation, target PeVFA, no smoothing noise)."""
@@ -57,6 +61,7 @@ scale_gradient.defvjp(lambda tree, c: (tree, c),
                       lambda c, g: (jax.tree.map(lambda t: t * c, g), jnp.zeros_like(c)))
 
 
+@jax.named_scope("policy_and_representation_loss")
 def policy_and_representation_loss(actor_and_shared, state, head, ea_weight, batch, hp, arch, critic, pevfa):
     """The RL actor's loss and the shared representation's, differentiated in ONE pass (the actor term is computed
     once for both): its gradient with respect to the actor is TD3's actor loss -Q1(s, pi_RL(s)); with respect to the
