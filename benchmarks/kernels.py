@@ -151,10 +151,11 @@ def part_of(rest: str, anchor: str) -> str:
     return "prng" if any(seg.startswith(_PRNG) for seg in path) else "other"
 
 
-def parts(comps: dict, name: str, anchor: str) -> dict:
+def parts(comps: dict, name: str, anchor: str, inherited: str = "other") -> dict:
     """``{part: launches}`` of one pass through computation ``name`` (nested loops at their trip counts, a dynamic
-    one once; a conditional's dearest branch), each kernel under ``part_of`` its instruction; a nested loop, a
-    conditional and a call are looked into, so their kernels go where their own instructions' names say."""
+    one once; a conditional's dearest branch), each kernel under ``part_of`` its instruction. A nested loop, a
+    conditional and a call are looked into; what in them has no part of its own (a loop's counter, the copies XLA
+    adds to its carry) goes to the part of the instruction that runs them (MJX's substep loop: the env's)."""
     out = {}
 
     def add(d, mult=1):
@@ -162,21 +163,23 @@ def parts(comps: dict, name: str, anchor: str) -> dict:
             out[k] = out.get(k, 0) + mult * v
 
     for op, callees, rest in comps.get(name, []):
+        own = part_of(rest, anchor)
+        own = inherited if own == "other" else own
         if op == "while":
             t = _TRIP.search(rest)
             n = int(t.group(1)) if t else 1
-            add(parts(comps, callees["body"], anchor), n)
-            add(parts(comps, callees["condition"], anchor), n)
+            add(parts(comps, callees["body"], anchor, own), n)
+            add(parts(comps, callees["condition"], anchor, own), n)
         elif op == "conditional":
             branches = callees.get("branches") or [callees[k] for k in ("true_computation", "false_computation")
                                                    if k in callees]
-            counted = [parts(comps, b, anchor) for b in branches]
+            counted = [parts(comps, b, anchor, own) for b in branches]
             if counted:
                 add(max(counted, key=lambda d: sum(d.values())))
         elif op == "call":
-            add(parts(comps, callees["to_apply"], anchor))
+            add(parts(comps, callees["to_apply"], anchor, own))
         elif op and op not in FREE:
-            add({part_of(rest, anchor): 1})
+            add({own: 1})
     return out
 
 

@@ -135,7 +135,8 @@ def summarise(run_dirs: dict[str, str], frames: float, metric: str = "best", use
         mean, lo, hi = confidence_band(c)
         final, auc = final_and_auc(mean, grid)
         finals[name], aucs[name] = final, auc
-        out[name] = {"final": final, "auc": auc, "seeds": c.shape[0],
+        # The 95% interval of the final over seeds: the bootstrap band of the seed mean at the last grid point.
+        out[name] = {"final": final, "final_ci": [float(lo[-1]), float(hi[-1])], "auc": auc, "seeds": c.shape[0],
                      "frames_reached": min(float(np.max(r["frames"])) for r in read_metrics(d).values()),
                      "final_per_seed": [final_and_auc(row, grid)[0] for row in c],
                      "curve": {"frames": grid.tolist(), "mean": mean.tolist(), "lo": lo.tolist(),
@@ -149,9 +150,11 @@ def summarise(run_dirs: dict[str, str], frames: float, metric: str = "best", use
 
 def format_table(rows: Iterable[tuple[str, str, dict]], digits: int = 1) -> str:
     """Markdown table of (task, algorithm, summary entry) rows; ``digits`` after the point for final and AUC."""
-    lines = ["| task | algorithm | seeds | final | AUC (mean height) | final / best | AUC / best |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| task | algorithm | seeds | final | final, 95% interval over seeds | AUC (mean height) | final / best "
+             "| AUC / best |",
+             "|---|---|---|---|---|---|---|---|"]
     for task, algo, s in rows:
-        lines.append(f"| {task} | {algo} | {s['seeds']} | {s['final']:.{digits}f} | {s['auc']:.{digits}f} | "
-                     f"{s['final_normalised']:.2f} | {s['auc_normalised']:.2f} |")
+        lo, hi = s.get("final_ci", (float("nan"), float("nan")))
+        lines.append(f"| {task} | {algo} | {s['seeds']} | {s['final']:.{digits}f} | [{lo:.{digits}f}, {hi:.{digits}f}] "
+                     f"| {s['auc']:.{digits}f} | {s['final_normalised']:.2f} | {s['auc_normalised']:.2f} |")
     return "\n".join(lines)

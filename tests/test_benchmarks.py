@@ -219,3 +219,65 @@ def test_concurrency_refuses_bad_input_naming_the_flag():
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "concurrency.py"), "--env", "pendulum",
                            "--cfg", "no_such_field=1"], capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "no_such_field" in proc.stderr
+
+
+NESTED_HLO = """
+HloModule m
+
+%inner_body (a: (s32[], f32[4])) -> (s32[], f32[4]) {
+  %a = (s32[], f32[4]{0}) parameter(0)
+  %i = s32[] get-tuple-element(%a), index=0
+  %x = f32[4]{0} get-tuple-element(%a), index=1
+  %y = f32[4]{0} sine(%x), metadata={op_name="jit(f)/rollout/while/body/env_step/sin"}
+  %c = f32[4]{0} copy(%y)
+  %one = s32[] constant(1)
+  %next = s32[] add(%i, %one)
+  ROOT %t = (s32[], f32[4]{0}) tuple(%next, %c)
+}
+
+%inner_cond (a: (s32[], f32[4])) -> pred[] {
+  %a = (s32[], f32[4]{0}) parameter(0)
+  %i = s32[] get-tuple-element(%a), index=0
+  %n = s32[] constant(5)
+  ROOT %lt = pred[] compare(%i, %n), direction=LT
+}
+
+%outer_body (a: (s32[], f32[4])) -> (s32[], f32[4]) {
+  %a = (s32[], f32[4]{0}) parameter(0)
+  %i = s32[] get-tuple-element(%a), index=0
+  %x = f32[4]{0} get-tuple-element(%a), index=1
+  %p = f32[4]{0} tanh(%x), metadata={op_name="jit(f)/rollout/while/body/policy/tanh"}
+  %zero = s32[] constant(0)
+  %init = (s32[], f32[4]{0}) tuple(%zero, %p)
+  %w = (s32[], f32[4]{0}) while(%init), condition=%inner_cond, body=%inner_body, backend_config={"known_trip_count":{"n":"5"}}, metadata={op_name="jit(f)/rollout/while/body/env_step/while"}
+  %y = f32[4]{0} get-tuple-element(%w), index=1
+  %one = s32[] constant(1)
+  %next = s32[] add(%i, %one)
+  ROOT %t = (s32[], f32[4]{0}) tuple(%next, %y)
+}
+
+%outer_cond (a: (s32[], f32[4])) -> pred[] {
+  %a = (s32[], f32[4]{0}) parameter(0)
+  %i = s32[] get-tuple-element(%a), index=0
+  %n = s32[] parameter(1)
+  ROOT %lt = pred[] compare(%i, %i), direction=LT
+}
+
+ENTRY %main (x: f32[4]) -> f32[4] {
+  %x = f32[4]{0} parameter(0)
+  %zero = s32[] constant(0)
+  %init = (s32[], f32[4]{0}) tuple(%zero, %x)
+  %w = (s32[], f32[4]{0}) while(%init), condition=%outer_cond, body=%outer_body, metadata={op_name="jit(f)/rollout/while"}
+  ROOT %out = f32[4]{0} get-tuple-element(%w), index=1
+}
+"""
+
+
+def test_kernel_parts_of_a_nested_loop_go_to_the_part_that_runs_it():
+    from benchmarks.kernels import loop_tree, named_loops, named_parts, parse_hlo
+    comps, entry = parse_hlo(NESTED_HLO)
+    tree = loop_tree(comps, entry)
+    # One outer iteration: the policy's tanh, the outer counter's add and its condition's compare (other), and
+    # the env's 5 substeps of sine + copy + counter add + compare, the unnamed three inheriting the env's part.
+    assert named_parts(tree)["rollout"] == {"policy": 1, "other": 2, "env_step": 20}
+    assert named_loops(tree)["rollout"] == 23

@@ -76,6 +76,23 @@ def test_summarise_two_algorithms_from_metrics_files(tmp_path):
     assert out["b"]["auc_normalised"] == pytest.approx(0.5) and out["a"]["final_normalised"] == 1.0
     assert out["a"]["seeds"] == 2
     assert "| a |" in scores.format_table([("t", k, v) for k, v in out.items()])
+    # Both seeds end at the same value, so the interval of the final over seeds is that value.
+    assert out["a"]["final_ci"] == [10.0, 10.0]
+    assert "| 10.0 | [10.0, 10.0] |" in scores.format_table([("t", "a", out["a"])])
+
+
+def test_final_interval_is_the_bootstrap_band_of_the_seed_mean_at_the_end(tmp_path):
+    a = tmp_path / "a"
+    a.mkdir()
+    finals = {0: 4.0, 1: 6.0, 2: 11.0}
+    _write(a / "metrics.csv", [{"run": s, "seed": s, "frames": f, "rl_test_return": v if f else 0.0,
+                                "champion_test_return": "nan"} for f in (0, 100) for s, v in finals.items()])
+    out = scores.summarise({"a": str(a)}, frames=100, points=3)["a"]
+    lo, hi = out["final_ci"]
+    # A bootstrap mean of three values lies between their smallest and largest; the band holds the mean (7).
+    assert 4.0 <= lo < 7.0 < hi <= 11.0 and out["final"] == pytest.approx(7.0)
+    mean, blo, bhi = scores.confidence_band(np.array([[0.0, 0.0, v] for v in finals.values()]))
+    assert [blo[-1], bhi[-1]] == pytest.approx([lo, hi])
 
 
 def test_score_column_can_score_success_rates_and_says_where_they_are_missing():
