@@ -281,3 +281,16 @@ def test_kernel_parts_of_a_nested_loop_go_to_the_part_that_runs_it():
     # the env's 5 substeps of sine + copy + counter add + compare, the unnamed three inheriting the env's part.
     assert named_parts(tree)["rollout"] == {"policy": 1, "other": 2, "env_step": 20}
     assert named_loops(tree)["rollout"] == 23
+
+
+def test_peer_table_compares_cut_short_runs_at_the_frames_all_reached(tmp_path, capsys):
+    from benchmarks.peer_rl import last_point_by, table
+    curve = [{"frames": f, "return": r, "wall_s": 1.0} for f, r in ((0, 5.0), (100, 7.0), (200, 9.0))]
+    assert last_point_by(curve, 150)["return"] == 7.0 and last_point_by(curve, 200)["return"] == 9.0
+    assert last_point_by(curve, -1) is None
+    for name, c in (("a", curve), ("b", curve[:2])):
+        (tmp_path / f"{name}.json").write_text(json.dumps(
+            {"learner": name, "device": "cpu", "frames": 300, "curve": c, "complete": False}))
+    table([str(tmp_path / "a.json"), str(tmp_path / "b.json")])
+    out = capsys.readouterr().out
+    assert "last point by 100 frames (all reached)" in out and out.count("| 7.0 (at 100) |") == 2
