@@ -259,7 +259,11 @@ def named_loops(tree: dict) -> dict:
     return out
 
 
-def measure(env_name: str, batch: int, algos: list[str], seeds: int, overrides: dict) -> dict:
+def measure(env_name: str, batch: int, algos: list[str], seeds: int, overrides: dict, on_program=None) -> dict:
+    """The loop trees of the raw batched env step and of each algorithm's vmapped generation. ``on_program(result)``
+    runs after each program is counted (compiling a generation takes a minute or more on a GPU: a command cut
+    short by a time limit keeps what it had)."""
+    done = on_program or (lambda result: None)
     env = envs.make(env_name)
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
     actions = jnp.zeros((batch, env.spec.action_size))
@@ -267,6 +271,7 @@ def measure(env_name: str, batch: int, algos: list[str], seeds: int, overrides: 
               "batch": batch, "seeds": seeds, "programs": {}}
     result["programs"]["env_step"] = kernels(jax.vmap(env.step), states, actions)
     result["programs"]["env_step"]["launches"] = launches(result["programs"]["env_step"])
+    done(result)
     for algo in algos:
         config, hp = presets.make(algo, env_name, **overrides.get("config", {}))
         erl = ERL(config)
@@ -279,6 +284,7 @@ def measure(env_name: str, batch: int, algos: list[str], seeds: int, overrides: 
         # structure); the other learners one.
         tree["updates_per_trip"] = int(getattr(erl.learner, "policy_delay", 1))
         result["programs"][f"{algo}_generation"] = tree
+        done(result)
     return result
 
 
@@ -295,7 +301,13 @@ def main():
     if a.quick:
         a.env, a.batch, a.seeds = "pendulum", 4, 2
         overrides["config"] = dict(learner=dict(hidden=(8, 8), critic_hidden=(8, 8)), buffer_size=10_000)
-    r = measure(a.env, a.batch, a.algos, a.seeds, overrides)
+    def save(result):
+        if a.out:
+            with open(a.out, "w") as f:
+                json.dump(result, f, indent=1)
+        print(f"counted {list(result['programs'])[-1]}", flush=True)
+
+    r = measure(a.env, a.batch, a.algos, a.seeds, overrides, on_program=save)
     print(f"{r['env']} on {r['device']} (jax {r['jax']}), env batch {r['batch']}, {r['seeds']} vmapped seeds")
     for name, tree in r["programs"].items():
         print("\n".join(_lines(tree, name)))
