@@ -297,9 +297,10 @@ def run_one(a):
     return rec.rec
 
 
-def last_point_by(curve: list[dict], frames: int) -> dict | None:
-    """The curve's last point at or before ``frames`` (None if it has none)."""
-    return next((p for p in reversed(curve) if p["frames"] <= frames), None)
+def last_point_by(curve: list[dict], frames: int, slack: float = 0.01) -> dict | None:
+    """The curve's last point at or before ``frames`` (None if it has none). Learners evaluate on their own
+    grids (Brax's SAC in whole batched steps: 96,008 for 96,000), so a point up to ``slack`` past counts."""
+    return next((p for p in reversed(curve) if p["frames"] <= frames * (1 + slack)), None)
 
 
 def table(paths, out=None):

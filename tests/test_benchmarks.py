@@ -288,6 +288,7 @@ def test_peer_table_compares_cut_short_runs_at_the_frames_all_reached(tmp_path, 
     curve = [{"frames": f, "return": r, "wall_s": 1.0} for f, r in ((0, 5.0), (100, 7.0), (200, 9.0))]
     assert last_point_by(curve, 150)["return"] == 7.0 and last_point_by(curve, 200)["return"] == 9.0
     assert last_point_by(curve, -1) is None
+    assert last_point_by(curve, 199)["return"] == 9.0       # 200 is within 1% of 199: another learner's grid
     for name, c in (("a", curve), ("b", curve[:2])):
         (tmp_path / f"{name}.json").write_text(json.dumps(
             {"learner": name, "device": "cpu", "frames": 300, "curve": c, "complete": False}))
