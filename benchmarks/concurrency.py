@@ -128,6 +128,7 @@ def main():
         p.error(f"--seconds must be > 0, got {a.seconds}")
     from jerl import presets
     from jerl.cli import _parse_config
+    from jerl.logger import write_json
     presets.make(a.algo, a.env)[0].override(_parse_config(a.cfg))     # bad names or values fail here, not in K copies
     copies = sorted(set(a.copies) | {1})      # every row is read against one copy
     result = {"env": a.env, "algo": a.algo, "seeds_per_copy": a.seeds, "seconds": a.seconds,
@@ -141,10 +142,9 @@ def main():
         result["rows"].append(row)
         print(f"{k} cop{'y' if k == 1 else 'ies'}: {row['frames_per_s_total']:,.0f} frames/s in all "
               f"({row['vs_one_copy']:.2f}x one copy, efficiency {row['efficiency']:.2f})", flush=True)
-        if a.out:
+        if a.out:                           # after each row, atomically: a measurement cut short keeps its rows
             os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
-            with open(a.out, "w") as f:
-                json.dump(result, f, indent=1)
+            write_json(a.out, result)
     print(f"\n{a.algo} on {a.env} ({a.seeds} vmapped seeds per copy) on {result['device']}")
     print("| copies (processes) | frames/s in all | per copy | vs one copy | efficiency |\n|---|---|---|---|---|")
     for r in result["rows"]:

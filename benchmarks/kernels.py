@@ -117,14 +117,10 @@ def loop_tree(comps: dict, name: str, depth: int = 0, trip=None) -> dict:
                 # jerl's loops have traced bounds; a fixed-trip loop under the scope is a helper's (a PRNG's rounds).
                 body["name"] = next((n for n in NAMED if path.endswith(f"/{n}/while") and not t), "")
                 if body["name"]:
-                    body["parts"] = parts(comps, callees["body"], body["name"])
-                    for k, v in parts(comps, callees["condition"], body["name"]).items():
-                        body["parts"][k] = body["parts"].get(k, 0) + v
+                    body["parts"] = _summed(parts(comps, callees[k], body["name"]) for k in ("body", "condition"))
                 loops.append(body)
             elif op == "conditional":
-                branches = callees.get("branches") or [callees[k] for k in ("true_computation", "false_computation")
-                                                       if k in callees]
-                trees = [loop_tree(comps, b, depth) for b in branches]
+                trees = [loop_tree(comps, b, depth) for b in _branches(callees)]
                 # The branch taken runs; count the dearest (a bound, not an average).
                 own += max((_one_pass(t) for t in trees), default=0)
                 loops.extend(lp for t in trees for lp in t["loops"])
@@ -156,30 +152,35 @@ def parts(comps: dict, name: str, anchor: str, inherited: str = "other") -> dict
     one once; a conditional's dearest branch), each kernel under ``part_of`` its instruction. A nested loop, a
     conditional and a call are looked into; what in them has no part of its own (a loop's counter, the copies XLA
     adds to its carry) goes to the part of the instruction that runs them (MJX's substep loop: the env's)."""
-    out = {}
-
-    def add(d, mult=1):
-        for k, v in d.items():
-            out[k] = out.get(k, 0) + mult * v
-
+    counted = []                        # ({part: launches}, how many times it runs)
     for op, callees, rest in comps.get(name, []):
         own = part_of(rest, anchor)
         own = inherited if own == "other" else own
         if op == "while":
             t = _TRIP.search(rest)
             n = int(t.group(1)) if t else 1
-            add(parts(comps, callees["body"], anchor, own), n)
-            add(parts(comps, callees["condition"], anchor, own), n)
+            counted += [(parts(comps, callees[k], anchor, own), n) for k in ("body", "condition")]
         elif op == "conditional":
-            branches = callees.get("branches") or [callees[k] for k in ("true_computation", "false_computation")
-                                                   if k in callees]
-            counted = [parts(comps, b, anchor, own) for b in branches]
-            if counted:
-                add(max(counted, key=lambda d: sum(d.values())))
+            branches = [parts(comps, b, anchor, own) for b in _branches(callees)]
+            if branches:
+                counted.append((max(branches, key=lambda d: sum(d.values())), 1))
         elif op == "call":
-            add(parts(comps, callees["to_apply"], anchor, own))
+            counted.append((parts(comps, callees["to_apply"], anchor, own), 1))
         elif op and op not in FREE:
-            add({own: 1})
+            counted.append(({own: 1}, 1))
+    return _summed({k: n * v for k, v in d.items()} for d, n in counted)
+
+
+def _branches(callees: dict) -> list[str]:
+    """The branch computations of a ``conditional`` (indexed or true/false form)."""
+    return callees.get("branches") or [callees[k] for k in ("true_computation", "false_computation") if k in callees]
+
+
+def _summed(dicts) -> dict:
+    out = {}
+    for d in dicts:
+        for k, v in d.items():
+            out[k] = out.get(k, 0) + v
     return out
 
 

@@ -105,7 +105,7 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
 
     def body(carry):
         t, states, buf, acc, key = carry
-        # The scopes name the parts of a step in profiles and HLO (benchmarks/kernels.py --by-scope); metadata only.
+        # The scopes name the parts of a step in profiles and HLO (benchmarks/kernels.py counts by them); metadata only.
         key, k_act = jax.random.split(key)
         live = active(t, acc)
         with jax.named_scope("policy"):
