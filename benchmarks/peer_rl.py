@@ -257,9 +257,16 @@ def run_jerl(a, rec_settings):
         overrides["learner"] = dict(hidden=tuple(a.hidden), critic_hidden=tuple(a.hidden))
     if a.episode_length < 200:    # a smoke-test episode: the (unused) surrogate horizon must fit in it
         overrides["surrogate"] = dict(horizon=a.episode_length)
+    if a.window and explorers > 1:
+        # Tests cost a whole episode of sequential steps: about 4 per curve point, as the loop below reads them.
+        per_gen = a.window * explorers
+        overrides.update(explore_window=a.window, test_every=max(1, a.frames // (4 * a.evals) // per_gen))
     config, hp = presets.make(algo_name, a.env, **overrides)
+    cfg_flags = " --cfg restart_explorers=true" if explorers > 1 else ""
+    if "explore_window" in overrides:
+        cfg_flags += f" explore_window={overrides['explore_window']} test_every={overrides['test_every']}"
     deviations = ["jerl's own preset, as `jerl train --env %s --algo %s --num-envs %d%s` runs it." % (
-        a.env, algo_name, explorers, " --cfg restart_explorers=true" if explorers > 1 else "")]
+        a.env, algo_name, explorers, cfg_flags)]
     if explorers == 1:
         deviations.append("The release's loop: one exploration episode per generation, then as many updates as "
                           "its frames (the policy changes once per episode, not once per 8 frames).")
@@ -288,7 +295,8 @@ RUNNERS = {"brax-sac": run_brax_sac, "rejax-td3": run_rejax_td3, **{k: run_jerl 
 
 
 def run_one(a):
-    settings = {"explorers": a.explorers, "episode_length": a.episode_length, "warmup": a.warmup}
+    settings = {"explorers": a.explorers, "episode_length": a.episode_length, "warmup": a.warmup,
+                "window": a.window}
     rec, wall, act, extra = RUNNERS[a.learner](a, settings)
     final = greedy_returns(act, a.env, a.backend, a.episode_length, 10, a.seed)
     rec.finish(wall_s=wall, final_returns=final, final_return=float(np.mean(final)), **extra)
@@ -338,6 +346,9 @@ def main():
     p.add_argument("--warmup", type=int, default=10_000, help="frames before learning (uniform random for TD3)")
     p.add_argument("--evals", type=int, default=10, help="curve points (Brax and rejax evaluate this many times)")
     p.add_argument("--hidden", type=int, nargs="+", default=None, help="hidden sizes for every learner")
+    p.add_argument("--window", type=int, default=0,
+                   help="jerl's -8 variants: explorers play this many steps per generation and carry their "
+                        "episodes on (config explore_window; 0: a whole episode per generation)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tiny", action="store_true", help="smoke-test sizes (a few minutes on a CPU)")
     p.add_argument("--table", nargs="+", default=None, metavar="JSON", help="merge these runs into one table")

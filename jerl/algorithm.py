@@ -41,7 +41,7 @@ from jerl.mechanisms.injection import place_rl
 from jerl.mechanisms.interaction import make_interaction
 from jerl.mechanisms.surrogate import Surrogate, generation_control, individual_control, top_k_mask
 from jerl.replay import ReplayState, replay_add, replay_init
-from jerl.rollout import rollout
+from jerl.rollout import Carried, rollout
 
 
 @struct.dataclass
@@ -60,6 +60,7 @@ class State:
     generation: jax.Array   # int32
     visits: Any             # int32 [2, x bins, y bins]: steps the population (0) and RL explorers (1) spent in
                             # each bin since the start (() when config.visit_bins = 0)
+    explorers: Any = ()     # Carried: the RL explorers' episodes in progress (() unless config.explore_window)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +78,7 @@ class Generation:
     master_losses: dict = dataclasses.field(default_factory=dict)   # EA-Master's gradient phase
     traj: Any = None              # the rollout
     tested: Any = None            # the RL actor's test episodes were played
+    test_due: Any = True          # this generation plays tests at all (config.test_every)
     fitness: Any = None
     quality: dict = dataclasses.field(default_factory=dict)         # the surrogate's checked quality
     pop_genomes: Any = None       # the population unravelled
@@ -178,11 +180,17 @@ class ERL:
         random_genome = lambda k: population.flatten(self.arch.init_genome(k))[0]
         ea = self.ea.start(k_mean, random_genome, getattr(hp, self.ea.params_group)) if self.n_pop else ()
         zero = jnp.zeros((), jnp.int32)
+        # Persistent explorers start their first episodes here (a stream of their own: k_run stays the run's key).
+        explorers = ()
+        if self.config.explore_window:
+            starts = jax.vmap(self.env.reset)(jax.random.split(jax.random.fold_in(k_run, 1), self.n_explore))
+            explorers = Carried(states=starts, returns=jnp.zeros((self.n_explore,)))
         return State(key=k_run, hp=hp, learner=learner, buffer=buffer, ea=ea, rl_slot=zero - 1,
                      champion=jnp.zeros((self.genome_size,)), has_champion=jnp.zeros((), bool),
                      frames=zero, rl_frames=zero, last_frames=zero, generation=zero,
                      # () when off: no leaf at all (checkpointers refuse zero-size arrays)
-                     visits=jnp.zeros((2,) + self.visit_grid[3:], jnp.int32) if self.visit_grid else ())
+                     visits=jnp.zeros((2,) + self.visit_grid[3:], jnp.int32) if self.visit_grid else (),
+                     explorers=explorers)
 
     # ---- one generation ------------------------------------------------------------------------------------------
     def step(self, s: State, active=True):
@@ -242,13 +250,15 @@ class ERL:
         """2. One batched rollout: population evaluation, RL exploration and the uncounted test episodes. The
         algorithm's own policy is tested beside the champion: the RL actor, or EA-Master's CEM mean."""
         cfg, N, E, n_test, T = self.config, self.n_pop, self.n_explore, self.n_test, self.env.spec.episode_length
-        groups = [(g.samples, g.pop_limit), (jnp.tile(g.rl_flat, (E, 1)), T)]
+        # Persistent explorers play a window of their carried episodes; the others a whole episode (or T steps).
+        groups = [(g.samples, g.pop_limit), (jnp.tile(g.rl_flat, (E, 1)), cfg.explore_window or T)]
+        test_due = s.generation % cfg.test_every == 0
         if N:
-            groups.append((jnp.tile(s.champion, (n_test, 1)), jnp.where(s.has_champion, T, 0)))
+            groups.append((jnp.tile(s.champion, (n_test, 1)), jnp.where(s.has_champion & test_due, T, 0)))
         # While the RL warm-up lasts the actor is not trained, so its test is played in the first generation only:
         # on a task whose random explorer falls early (Ant) each test would cost a whole episode of sequential
         # steps for a few dozen frames of progress. Tests are never counted or stored, so nothing else changes.
-        tested = jnp.logical_not(g.warm) | (s.generation == 0)
+        tested = (jnp.logical_not(g.warm) | (s.generation == 0)) & test_due
         groups.append((jnp.tile(self._own_policy(s), (n_test, 1)), jnp.where(tested, T, 0)))
         if N and cfg.surrogate.check_every:
             groups.append((g.samples, jnp.where(g.check, T, 0)))
@@ -258,13 +268,14 @@ class ERL:
         is_explorer = (jnp.arange(self.batch_size) >= N) & (jnp.arange(self.batch_size) < N + E)
         # Only the population's and explorers' steps are stored; the test and check episodes keep just their sums.
         traj = rollout(self.env, self._policy(s, flat_genomes, g.warm), k_roll, limits, T,
-                       self.rl_hparams(s.hp).gamma, restart=is_explorer & cfg.restart_explorers, record=N + E)
+                       self.rl_hparams(s.hp).gamma, restart=is_explorer & cfg.restart_explorers, record=N + E,
+                       carried=s.explorers if cfg.explore_window else None, carried_from=N)
         learner = g.learner
         # A learner portfolio (CERL) learns from its explorers' returns which learner should explore next.
         if self.learner.observes:
             observed = self.learner.observe(learner, traj.returns[N:N + E])
             learner = jax.tree.map(lambda a, b: jnp.where(active & jnp.logical_not(g.warm), a, b), observed, learner)
-        return g.replace(traj=traj, tested=tested, learner=learner)
+        return g.replace(traj=traj, tested=tested, test_due=test_due, learner=learner)
 
     def _fitness(self, s: State, g: "Generation", k_states) -> "Generation":
         """3. Fitness: real returns, or the surrogate (with ``surrogate_check_every``, also its quality against
@@ -359,7 +370,9 @@ class ERL:
                          champion=g.samples[g.elite] if N else s.champion,
                          has_champion=jnp.logical_not(g.warm) if N else s.has_champion,
                          frames=s.frames + g.new_frames, rl_frames=g.rl_frames, last_frames=g.new_frames,
-                         generation=s.generation + 1, visits=g.visits)
+                         generation=s.generation + 1, visits=g.visits,
+                         explorers=Carried.at_end(g.traj, slice(N, N + self.n_explore)) if self.config.explore_window
+                         else ())
 
     def _metrics(self, s: State, g: "Generation") -> dict:
         N, E, n_test = self.n_pop, self.n_explore, self.n_test
@@ -370,18 +383,27 @@ class ERL:
             tests = self._test_metrics(g.traj, rl_tests, "rl_test", valid=g.tested)
             if N:
                 tests.update(self._test_metrics(g.traj, slice(N + E, N + E + n_test), "champion_test",
-                                                valid=s.has_champion))
+                                                valid=s.has_champion & g.test_due))
         return {
             "generation": s.generation, "frames": s.frames + g.new_frames, "rl_frames": g.rl_frames,
             "fitness": g.fitness, "used_surrogate": g.use_surrogate, "elite": g.elite, "rl_is_elite": g.rl_is_elite,
             "soft_update": g.soft, "n_updates": g.n_updates,
-            "explore_return": g.traj.episode_return(slice(N, N + E)),
+            "explore_return": self._explore_return(g.traj),
             "champion_test_return": nan, "rl_test_return": nan, **tests,
             "params_finite": _all_finite((g.learner, g.ea)),
             "stored_frames": g.stored.sum().astype(jnp.int32),
             **g.quality,
             **g.losses,
         }
+
+    def _explore_return(self, traj) -> jax.Array:
+        """The explorers' mean return over the episodes that ended this generation. Persistent explorers
+        (explore_window) often end none: NaN then, as their window's partial sum is no episode's return."""
+        explorers = slice(self.n_pop, self.n_pop + self.n_explore)
+        mean = traj.episode_return(explorers)
+        if self.config.explore_window:
+            mean = jnp.where(traj.completed[explorers].sum() > 0, mean, jnp.nan)
+        return mean
 
     def _own_policy(self, s: State) -> jax.Array:
         """The flat genome of the policy the algorithm reports beside its champion: the RL actor, or in EA-Master

@@ -18,6 +18,8 @@ import shutil
 import sys
 from typing import Any
 
+import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 CHECKSUMS = "jerl-checksums.json"
@@ -50,7 +52,7 @@ class Checkpointer:
         _drop_orphaned_callbacks()
         try:
             with _quiet_orbax():
-                self._manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+                self._manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_empty_to_none(state)),
                                                                  meta=ocp.args.JsonSave(meta)), force=True)
                 self._manager.wait_until_finished()
             if primary:
@@ -79,7 +81,8 @@ class Checkpointer:
                 try:
                     with _quiet_orbax():
                         out = self._manager.restore(s, args=ocp.args.Composite(
-                            state=ocp.args.StandardRestore(abstract_state), meta=ocp.args.JsonRestore()))
+                            state=ocp.args.StandardRestore(_empty_to_none(abstract_state)),
+                            meta=ocp.args.JsonRestore()))
                     break
                 except Exception as e:
                     problem = f"cannot be read ({_reason(e)})"
@@ -93,10 +96,28 @@ class Checkpointer:
                   f"the previous one, {self.step_dir(s)}", file=sys.stderr, flush=True)
         if damaged:
             self._manager.reload()
-        return out["state"], out["meta"]
+        return _refill_empty(abstract_state, out["state"]), out["meta"]
 
     def close(self) -> None:
         self._manager.close()
+
+
+# orbax refuses zero-size arrays, and MuJoCo's state has several (no actuator activations, no mocap bodies: what
+# persistent explorers carry, see Config.explore_window). They hold nothing, so they are saved as empty nodes and
+# made again from the abstract state on restore; a state without any is saved exactly as before.
+def _empty_to_none(tree):
+    return jax.tree.map(lambda x: None if np.prod(x.shape) == 0 else x, tree)
+
+
+def _refill_empty(abstract, restored):
+    leaves, treedef = jax.tree.flatten(abstract)
+    kept = iter(jax.tree.leaves(restored))
+
+    def empty(like):
+        x = np.zeros(like.shape, like.dtype)
+        sharding = getattr(like, "sharding", None)
+        return jax.device_put(x, sharding) if sharding is not None else jax.numpy.asarray(x)
+    return jax.tree.unflatten(treedef, [empty(a) if np.prod(a.shape) == 0 else next(kept) for a in leaves])
 
 
 def _set_aside(step_dir: str) -> str:

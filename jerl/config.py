@@ -46,11 +46,17 @@ class Config:
     restart_explorers: bool = False  # explorers start a new episode when theirs ends, so each plays exactly
                                      # episode_length frames per generation (frame-driven, as TD3/SAC/DQN are
                                      # usually run) instead of one episode (as the ERL family's RL actor does)
+    explore_window: int = 0          # > 0 (with restart_explorers): each explorer plays this many steps per
+                                     # generation and carries its episode on into the next (state.explorers),
+                                     # so the exploring policy changes every explore_window x num_envs frames,
+                                     # not every episode (Brax's SAC and rejax's TD3 update every num_envs frames)
     warmup_frames: int = 10_000      # RL frames of uniform random actions; the population plays only after
     learning_starts: int = 5_000     # replay size before the learner trains
     buffer_size: int = 1_000_000
     # the run
     num_test_episodes: int = 10      # uncounted test episodes for the champion and for the RL actor
+    test_every: int = 1              # generations between those tests (NaN in between): each costs a whole
+                                     # episode of sequential steps, which short explore windows would pay often
     frames: int = 1_000_000          # stop at the first generation that reaches this many stored frames
     gens_per_chunk: int = 10         # generations per compiled chunk (logging happens between chunks)
     visit_bins: int = 0              # > 0: count where the population and RL explorers went, this many bins
@@ -195,9 +201,14 @@ def _check_run(c: Config) -> None:
     need(isinstance(c.env_options, tuple) and all(isinstance(o, tuple) and len(o) == 2 and isinstance(o[0], str)
                                                   for o in c.env_options),
          "env_options", c.env_options, "a tuple of (name, value) pairs")
-    need_ints(c, "", ("buffer_size", "frames", "gens_per_chunk"), 1)
-    need_ints(c, "", ("num_envs", "num_test_episodes", "warmup_frames", "learning_starts", "visit_bins"), 0)
+    need_ints(c, "", ("buffer_size", "frames", "gens_per_chunk", "test_every"), 1)
+    need_ints(c, "", ("num_envs", "num_test_episodes", "warmup_frames", "learning_starts", "visit_bins",
+                      "explore_window"), 0)
     need_bools(c, "", ("restart_explorers",))
+    # A window ends mid-episode; only a restarting explorer can carry on from there (a one-episode explorer's
+    # generation ends with its episode).
+    need(not c.explore_window or c.restart_explorers, "explore_window", c.explore_window,
+         "0 unless restart_explorers=True (a carried episode goes on across generations)")
     # Learning waits for learning_starts rows in the buffer, which never holds more than buffer_size: a larger
     # value would run to the end without a single update.
     need(c.learning_starts <= c.buffer_size, "learning_starts", c.learning_starts,
@@ -316,6 +327,8 @@ def validate(config: Config, hp: HParams | None = None, episode_length: int | No
     if episode_length is not None:
         need(config.surrogate.horizon <= episode_length, "surrogate.horizon", config.surrogate.horizon,
              f"<= the episode length ({episode_length})")
+        need(config.explore_window <= episode_length, "explore_window", config.explore_window,
+             f"<= the episode length ({episode_length}); 0 plays whole episodes")
     if hp is not None:
         validate_hparams(hp)
 

@@ -37,6 +37,10 @@ class Trajectory:
     final_obs: jax.Array    # [B, *obs] the observation after the last valid step (s_H for a surrogate)
     success: jax.Array      # [B] bool: info["success"] was set on some valid step (False where the task has none)
     final_distance: jax.Array  # [B] info["distance"] (to the goal) after the last valid step (NaN where none)
+    # where each member stands at the end: what a later rollout continues from (``Carried``)
+    last_states: EnvState   # [B] env states after the last valid step (a restarting member's first state again
+                            # if its episode ended on that step)
+    open_return: jax.Array  # [B] return so far of the episode in progress at the end (0 if it just ended)
 
     def transitions(self, members: int, keep: jax.Array | None = None) -> tuple[dict, jax.Array]:
         """Rows [T*members, ...] of the first ``members`` members, and the mask of the rows that happened (and, with
@@ -54,13 +58,28 @@ class Trajectory:
         return jnp.where(n > 0, total / jnp.maximum(n, 1), self.returns[members].mean())
 
 
+@struct.dataclass
+class Carried:
+    """Episodes in progress that a rollout continues instead of starting afresh (persistent explorers: see
+    ``Config.explore_window``): the env states and the returns so far of some consecutive members."""
+    states: EnvState        # [k] where each member stands
+    returns: jax.Array      # [k] the return of its episode so far (so an episode's return spans rollouts)
+
+    @classmethod
+    def at_end(cls, traj: Trajectory, members: slice) -> "Carried":
+        """Where ``members`` of ``traj`` stand at its end, to be continued by the next rollout."""
+        return cls(states=jax.tree.map(lambda x: x[members], traj.last_states),
+                       returns=traj.open_return[members])
+
+
 Policy = Callable[[jax.Array, jax.Array], jax.Array]   # (obs [B, *obs], key) -> actions [B, A]
 
 
 def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_steps: int,
             gamma: jax.Array | float = 1.0, restart: jax.Array | None = None,
-            record: int | None = None) -> Trajectory:
-    """Play B members (``limits`` has shape [B]) from fresh resets for at most ``max_steps`` steps each.
+            record: int | None = None, carried: Carried | None = None, carried_from: int = 0) -> Trajectory:
+    """Play B members (``limits`` has shape [B]) from fresh resets for at most ``max_steps`` steps each; with
+    ``carried``, members [carried_from, carried_from + k) instead continue the episodes it holds.
 
     Only the first ``record`` members (all by default) keep their per-step rows (``obs`` ... ``valid``, shaped
     [max_steps, record, ...]); the rest keep only the per-member sums. Test episodes need no rows, and the rows
@@ -72,7 +91,8 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
     Members flagged in ``restart`` [B] start a new episode whenever theirs ends, so they play exactly their limit
     in steps (frame-driven exploration, for learners without a population). The new episode starts from the
     member's first state of this rollout, as Brax's AutoResetWrapper does: a fresh reset per episode would cost a
-    batched reset every step (under vmap a conditional one runs both branches)."""
+    batched reset every step (under vmap a conditional one runs both branches). A carried member's new episodes
+    start from a fresh reset drawn in this rollout, not from where it was carried in (mid-episode)."""
     batch = limits.shape[0]
     record = batch if record is None else record
     if not 0 <= record <= batch:
@@ -81,6 +101,13 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
     k_reset, k_loop = jax.random.split(key)
     states = jax.vmap(env.reset)(jax.random.split(k_reset, batch))
     first = states
+    open_return = jnp.zeros(batch)
+    if carried is not None:
+        cont = slice(carried_from, carried_from + carried.returns.shape[0])
+        if not 0 <= carried_from <= cont.stop <= batch:
+            raise ValueError(f"carried members [{carried_from}, {cont.stop}) must lie in [0, {batch}]")
+        states = jax.tree.map(lambda s, c: s.at[cont].set(c.astype(s.dtype)), states, carried.states)
+        open_return = open_return.at[cont].set(carried.returns)
     obs_shape = states.obs.shape[1:]
     a_size = env.spec.action_size
     a_shape = () if env.spec.discrete else (a_size,)
@@ -92,7 +119,7 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
                terminated=zeros((), bool), truncated=zeros((), bool), valid=zeros((), bool))
     acc = dict(returns=jnp.zeros(batch), discounted=jnp.zeros(batch), length=jnp.zeros(batch, jnp.int32),
                ended=jnp.zeros(batch, bool), final_obs=states.obs, completed=jnp.zeros(batch, jnp.int32),
-               completed_return=jnp.zeros(batch), episode_return=jnp.zeros(batch),
+               completed_return=jnp.zeros(batch), episode_return=open_return,
                success=jnp.zeros(batch, bool), final_distance=_distance(states.info, batch))
     gamma = jnp.asarray(gamma, jnp.float32)
 
@@ -141,9 +168,10 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
         return t + 1, states, buf, acc, key
 
     with jax.named_scope("rollout"):      # names the step loop in profiles and HLO (benchmarks/kernels.py)
-        _, _, buf, acc, _ = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), states, buf, acc, k_loop))
-    acc.pop("episode_return")
-    return Trajectory(**buf, **acc)
+        _, states, buf, acc, _ = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), states, buf, acc,
+                                                                 k_loop))
+    open_return = acc.pop("episode_return")
+    return Trajectory(**buf, **acc, last_states=states, open_return=open_return)
 
 
 def _distance(info: dict, batch: int) -> jax.Array:

@@ -845,3 +845,34 @@ def test_rollout_success_is_any_step_at_the_goal_and_distance_is_after_the_last_
     plain = rollout(CounterTask(), lambda obs, key: jnp.zeros((obs.shape[0], 2)), jax.random.PRNGKey(0),
                     jnp.array([3, 20]), 20)
     assert not np.asarray(plain.success).any() and np.isnan(np.asarray(plain.final_distance)).all()
+
+
+def test_persistent_explorers_carry_their_episodes_and_tests_come_every_test_every(counter_registered):
+    """explore_window = 5 on the counter (T = 20): each of the 2 explorers plays 5 steps per generation, going on
+    with its episode where the last generation left it, so an episode (return exactly 39) ends every 4th
+    generation and the learner trains 10 updates per generation; the RL actor is tested every 3rd generation."""
+    E, W, every = 2, 5, 3
+    config, hp = presets.make("td3", COUNTER, learner=dict(hidden=(8, 8), critic_hidden=(8, 8), batch_size=16),
+                              num_envs=E, restart_explorers=True, explore_window=W, test_every=every,
+                              surrogate=dict(horizon=W), warmup_frames=2 * E * W, learning_starts=3 * E * W,
+                              num_test_episodes=2,
+                              buffer_size=2_000)
+    compiled = Compiled(config, hp)
+    gens = 9
+    states, metrics = compiled.run(0, gens)
+    for g, m in enumerate(metrics):
+        assert int(states[g + 1].frames) - int(states[g].frames) == E * W
+        np.testing.assert_array_equal(states[g + 1].explorers.states.t, [(W * (g + 1)) % COUNTER_T] * E)
+        if (W * (g + 1)) % COUNTER_T == 0:
+            np.testing.assert_allclose(m["explore_return"], COUNTER_RETURN, rtol=1e-6)
+        else:
+            assert np.isnan(m["explore_return"]), g       # no episode ended: a window's sum is no return
+        warm = g < 2                                      # rl_frames before the generation < 20
+        if g % every == 0 and (not warm or g == 0):
+            np.testing.assert_allclose(m["rl_test_return"], COUNTER_RETURN, rtol=1e-6)
+        else:
+            assert np.isnan(m["rl_test_return"]), g
+        assert int(m["n_updates"]) == (E * W if g >= 2 else 0)
+    # The stored steps are consecutive steps of one long episode per explorer: step k of the run at t = k mod T.
+    obs = np.asarray(states[-1].buffer.data["obs"][:gens * E * W, 0]).reshape(gens * W, E) * COUNTER_T
+    np.testing.assert_allclose(obs, np.tile((np.arange(gens * W) % COUNTER_T)[:, None], (1, E)), atol=1e-4)

@@ -12,6 +12,7 @@ from jerl import presets
 from jerl.config import FLAT_FIELDS, Config, field_names
 from jerl.ea import EAConfig
 from jerl.learners import LearnerConfig
+from jerl.algorithm import ERL
 from jerl.mechanisms.interaction import InteractionConfig
 from jerl.mechanisms.surrogate import SurrogateConfig
 
@@ -46,10 +47,21 @@ def test_a_component_refuses_a_bad_field_when_made_and_names_it(make, field):
     (dict(learner=dict(batch_size=64), buffer_size=32, learning_starts=32), "learner.batch_size"),
     (dict(interaction=dict(mode="ea_master", inject_every=0, soft_update=False)), "learner.name|learner.arch"),
     (dict(num_envs=0), "num_envs"),
+    (dict(explore_window=50), "explore_window"),                    # a window needs restarting explorers
+    (dict(explore_window=-1, restart_explorers=True), "explore_window"),
+    (dict(test_every=0), "test_every"),
 ])
 def test_a_config_cannot_hold_an_invalid_combination(fields, field):
     with pytest.raises(ValueError, match=f"config\\.({field})"):
         Config(**fields)
+
+
+def test_an_explore_window_longer_than_the_episode_is_refused_by_the_task():
+    config = presets.make("td3", "pendulum", num_envs=2, restart_explorers=True, explore_window=201)[0]
+    with pytest.raises(ValueError, match=r"config\.explore_window = 201 is not allowed: explore_window must be "
+                                         r"<= the episode length \(200\)"):
+        ERL(config)
+    assert ERL(config.replace(explore_window=200)).config.explore_window == 200
 
 
 def test_replace_merges_a_component_dict_and_override_applies_dotted_paths_at_once():

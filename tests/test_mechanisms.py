@@ -9,7 +9,7 @@ from envs.base import Env, EnvSpec
 from jerl.mechanisms.influence import genetic_soft_update
 from jerl.mechanisms.injection import place_rl, worst_slot
 from jerl.mechanisms.surrogate import generation_control, hstep_bootstrap
-from jerl.rollout import rollout
+from jerl.rollout import Carried, rollout
 
 
 class CounterEnv(Env):
@@ -116,6 +116,47 @@ def test_restarting_members_play_their_whole_limit_in_episodes():
     short = rollout(env, constant_policy([0.25]), jax.random.PRNGKey(0), jnp.full((1,), 2, jnp.int32), T,
                     restart=jnp.array([True]))
     np.testing.assert_allclose(short.episode_return(slice(0, 1)), 1.25 + 2.25, rtol=1e-6)
+
+
+def test_carried_windows_continue_the_episodes_one_long_rollout_plays():
+    """Persistent explorers: four windows of 3 steps, each continuing where the last stopped (``Carried``), play
+    the same transitions as one restarting rollout of 12 steps. Member 0 terminates at step 5 and starts again
+    mid-window; member 1 never terminates and is truncated at T = 8 by the step count carried in its state; an
+    episode's return spans the windows it was played in."""
+    T, K, W = 8, 5, 3
+    env = CounterEnv(T, K)
+    actions = [0.75, 0.25]
+    pi = constant_policy(actions)
+    restart = jnp.array([True, True])
+    limits = jnp.full((2,), W, jnp.int32)
+    window = jax.jit(lambda k, c: rollout(env, pi, k, limits, W, restart=restart, carried=c))
+    carried = Carried(states=jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(9), 2)), returns=jnp.zeros(2))
+    windows = []
+    for w in range(4):
+        traj = window(jax.random.PRNGKey(w), carried)
+        windows.append(traj)
+        carried = Carried.at_end(traj, slice(0, 2))
+    long = rollout(env, pi, jax.random.PRNGKey(0), jnp.full((2,), 4 * W, jnp.int32), 4 * W, restart=restart)
+    for name in ("obs", "action", "reward", "next_obs", "terminated", "truncated", "valid"):
+        np.testing.assert_array_equal(np.concatenate([getattr(t, name) for t in windows]), getattr(long, name),
+                                      err_msg=name)
+    # by hand: member 0's in-episode step counts 0-4 | 0-4 | 0-1, member 1's 0-7 | 0-3
+    np.testing.assert_allclose(long.obs[:, 0, 0], [0, 1, 2, 3, 4, 0, 1, 2, 3, 4, 0, 1])
+    np.testing.assert_allclose(long.obs[:, 1, 0], [0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3])
+    assert bool(windows[2].truncated[1, 1])                     # member 1's 8th step is row 1 of window 2
+    ep0, ep1 = sum(t + 1.75 for t in range(K)), sum(t + 1.25 for t in range(T))
+    # member 0's episodes end in windows 1 (step 5) and 3 (step 10); member 1's in window 2 (step 8)
+    np.testing.assert_array_equal([list(map(int, t.completed)) for t in windows], [[0, 0], [1, 0], [0, 1], [1, 0]])
+    np.testing.assert_allclose(windows[1].completed_return[0], ep0, rtol=1e-6)
+    np.testing.assert_allclose(windows[3].completed_return[0], ep0, rtol=1e-6)
+    np.testing.assert_allclose(windows[2].completed_return[1], ep1, rtol=1e-6)
+    np.testing.assert_allclose(windows[0].open_return, [1.75 + 2.75 + 3.75, 1.25 + 2.25 + 3.25], rtol=1e-6)
+    np.testing.assert_array_equal(windows[0].last_states.t, [3, 3])
+    np.testing.assert_array_equal(windows[3].last_states.t, [2, 4])
+    # the window sums are each window's own steps; the step counts of all windows add up to the long one's
+    np.testing.assert_allclose(sum(np.asarray(t.returns) for t in windows), long.returns, rtol=1e-6)
+    with pytest.raises(ValueError, match=r"carried members \[1, 3\) must lie in \[0, 2\]"):
+        rollout(env, pi, jax.random.PRNGKey(0), limits, T, restart=restart, carried=carried, carried_from=1)
 
 
 def test_rollout_all_limits_zero_is_empty():

@@ -332,6 +332,39 @@ def test_a_checkpoint_that_cannot_be_written_names_its_folder_and_leaves_no_temp
     ckpt.close()
 
 
+def test_zero_size_leaves_round_trip_through_a_checkpoint(tmp_path):
+    """orbax refuses zero-size arrays; MuJoCo's state has them (no actuator activations, no mocap bodies), and
+    persistent explorers carry that state: they come back with their shapes and dtypes, and the rest exactly."""
+    tree = {"a": jnp.arange(6.0).reshape(2, 3), "act": jnp.zeros((2, 0)), "mocap": jnp.zeros((2, 0, 4), jnp.int32),
+            "nested": ({"n": jnp.int32(7)}, jnp.zeros((0,), bool))}
+    ckpt = Checkpointer(str(tmp_path / "ck"))
+    ckpt.save(1, tree, {"chunks": 1})
+    state, meta = ckpt.restore(jax.eval_shape(lambda: tree))
+    ckpt.close()
+    assert meta == {"chunks": 1} and jax.tree.structure(state) == jax.tree.structure(tree)
+    for x, y in zip(jax.tree.leaves(state), jax.tree.leaves(tree)):
+        assert x.shape == y.shape and x.dtype == y.dtype
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_a_run_with_persistent_explorers_resumes_to_the_uninterrupted_result(tmp_path):
+    """The explorers' episodes in progress are part of the checkpointed state: a run paused between chunks goes on
+    exactly where the uninterrupted run does."""
+    config, hp = presets.make("td3", "pendulum", frames=1040, gens_per_chunk=3, num_test_episodes=2, num_envs=2,
+                              restart_explorers=True, explore_window=40, test_every=4, warmup_frames=400,
+                              learning_starts=200, learner=dict(hidden=(16, 16), critic_hidden=(16, 16)))
+    straight, _ = train(config, hp, [2], out_dir=str(tmp_path / "straight"), progress=None)
+    out = str(tmp_path / "sliced")
+    _, s1 = train(config, hp, [2], out_dir=out, progress=None, max_wall_s=1e-3)      # stops after one chunk
+    assert s1["paused"] and 0 < s1["frames"][0] < config.frames
+    done, _ = train(config, hp, [2], out_dir=out, progress=None, resume=True)
+    assert int(np.asarray(done.explorers.states.t)[0, 0]) == (1040 // 2) % 200     # 13 windows of 40 steps
+    for x, y in zip(jax.tree.leaves(straight), jax.tree.leaves(done)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    with open(os.path.join(out, "metrics.csv")) as f, open(tmp_path / "straight" / "metrics.csv") as g:
+        assert f.read() == g.read()
+
+
 def test_a_damaged_checkpoint_is_named_and_the_previous_good_one_is_used(tmp_path, capsys):
     tree = {"a": jnp.arange(20000.0), "b": jnp.ones((3, 4))}
     abstract = jax.eval_shape(lambda: tree)
