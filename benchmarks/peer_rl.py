@@ -314,19 +314,23 @@ def last_point_by(curve: list[dict], frames: int, slack: float = 0.01) -> dict |
 def table(paths, out=None):
     recs = [json.load(open(p)) for p in sorted(paths)]
     recs = [r for r in recs if "learner" in r]
-    # Runs cut short (a device's time ran out) are still comparable at the frames every one of them reached.
-    common = min((r["curve"][-1]["frames"] if r["curve"] else 0 for r in recs), default=0)
+    # Runs cut short (a device's time ran out) are still comparable at the frames every one of them reached. A
+    # finished run reached its budget even where its last test came earlier (jerl's test_every).
+    reached_by = lambda r: r["frames"] if r.get("complete") else (r["curve"][-1]["frames"] if r["curve"] else 0)
+    common = min((reached_by(r) for r in recs), default=0)
     print("| learner | device | frames reached | final greedy return (10 ep.) | best curve point | "
           f"last point by {common:,} frames (all reached) | wall (s) |")
     print("|---|---|---|---|---|---|---|")
     for r in sorted(recs, key=lambda r: LEARNERS.index(r["learner"]) if r["learner"] in LEARNERS else 99):
-        reached = r["curve"][-1]["frames"] if r["curve"] else 0
+        reached = reached_by(r)
+        window = r.get("settings", {}).get("window")
+        name = r["learner"] + (f" (window {window})" if window and r["learner"] in JERL else "")
         best = max((p["return"] for p in r["curve"]), default=float("nan"))
         fin = f"{r['final_return']:.1f} +- {np.std(r['final_returns']):.1f}" if r.get("complete") else "(not finished)"
         wall = r.get("wall_s", r["curve"][-1]["wall_s"] if r["curve"] else float("nan"))
         at = last_point_by(r["curve"], common)
         at = f"{at['return']:.1f} (at {at['frames']:,})" if at else ""
-        print(f"| {r['learner']} | {r['device']} | {reached:,} of {r['frames']:,} | {fin} | {best:.1f} | {at} | "
+        print(f"| {name} | {r['device']} | {reached:,} of {r['frames']:,} | {fin} | {best:.1f} | {at} | "
               f"{wall:.0f} |")
     if out:
         os.makedirs(os.path.dirname(out) or ".", exist_ok=True)

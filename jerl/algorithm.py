@@ -15,7 +15,9 @@ Batch layout of the one rollout per generation, B = N + E + 2 * n_test (+ N) (wi
     [ population (N) | RL explorers (E) | last generation's champion (n_test) | RL actor, greedy (n_test)
       | population again, full episodes (N, only with ``surrogate_check_every``) ]
 Population and explorer transitions are stored and counted; test and check episodes are neither. The RL actor's
-test is skipped (limit 0, metrics NaN) in warm-up generations after the first, the champion's until there is one.
+test is skipped (limit 0, metrics NaN) in warm-up generations after the first, the champion's until there is one,
+and both outside every ``test_every``-th generation. Persistent explorers (``explore_window``) play a window of
+the episodes carried in ``State.explorers`` instead of a fresh episode.
 """
 from __future__ import annotations
 

@@ -295,3 +295,11 @@ def test_peer_table_compares_cut_short_runs_at_the_frames_all_reached(tmp_path, 
     table([str(tmp_path / "a.json"), str(tmp_path / "b.json")])
     out = capsys.readouterr().out
     assert "last point by 100 frames (all reached)" in out and out.count("| 7.0 (at 100) |") == 2
+    # A finished run reached its budget even when its last test came before it; a jerl run names its window.
+    (tmp_path / "c.json").write_text(json.dumps(
+        {"learner": "jerl-sac-8", "device": "cpu", "frames": 300, "curve": curve[:2], "complete": True,
+         "final_return": 11.0, "final_returns": [11.0], "wall_s": 2.0, "settings": {"window": 50}}))
+    table([str(tmp_path / "a.json"), str(tmp_path / "c.json")])
+    out = capsys.readouterr().out
+    assert "last point by 200 frames (all reached)" in out
+    assert "| jerl-sac-8 (window 50) | cpu | 300 of 300 | 11.0 +- 0.0 | 7.0 | 7.0 (at 100) | 2 |" in out, out
