@@ -98,6 +98,13 @@ def test_queue_plan_counts_generations_steps_and_updates_by_hand():
     # No H-step surrogate: every generation is real, whatever theta says.
     r = plan(c.replace(surrogate=dict(source="none")), theta=0.2, episode_length=1000)
     assert r["generations"] == 167
+    # Persistent explorers, no population: 8 x 50 = 400 frames and 50 steps per generation, except the 100 of
+    # the 2,500 generations that test (every 25th), which last the whole 1,000-step test episode.
+    td3 = Config(ea=dict(name="none", pop_size=0), surrogate=dict(source="none"), interaction=dict(soft_update=False),
+                 learner=dict(use_pevfa=False, architecture="private"), num_envs=8, restart_explorers=True,
+                 explore_window=50, test_every=25, frames=1_000_000, warmup_frames=10_000, learning_starts=5_000)
+    r = plan(td3, theta=1.0, episode_length=1000)
+    assert r["generations"] == 2500 and r["sequential_steps"] == 100 * 1000 + 2400 * 50 and r["updates"] == 990_000
 
 
 def test_queue_plan_rates_by_name_with_a_bare_number_as_the_default():

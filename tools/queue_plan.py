@@ -6,7 +6,8 @@ Per run it works out, from the preset and the flags, the expected stored frames 
 generation: population and explorers play whole episodes; with probability 1 - theta the population plays H
 steps instead; explorers that restart play exactly one episode length), hence the generations to FRAMES, the
 sequential env steps (generations x episode length: a generation's rollout lasts until its longest episode,
-test episodes included, ends) and the gradient updates (one per stored frame after the warm-up). Episodes that
+test episodes included, ends; persistent explorers' generations last their window, except every
+``test_every``-th) and the gradient updates (one per stored frame after the warm-up). Episodes that
 terminate early make real runs shorter than this. The time is sequential steps x ms-per-step + updates /
 updates-per-s (the learner's per-seed rate at the run's seed count, from benchmarks/throughput.py; default for
 every algorithm with ``--updates-per-s default=...``). It is a floor, not a forecast: compilation, logging and
@@ -25,14 +26,19 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 def plan(preset_config, theta: float, episode_length: int) -> dict:
     """Expected generations, sequential steps and updates of one run (see the module docstring)."""
     c, T = preset_config, episode_length
-    explorers = c.num_envs * T
+    # Persistent explorers (explore_window) play W steps per generation; the generation still lasts a whole
+    # episode when it tests (every test_every-th) or when a population plays.
+    W = c.explore_window or T
+    explorers = c.num_envs * W
     N, sur = c.ea.pop_size, c.surrogate
     real = N * T + explorers
     surrogate_on = N > 0 and sur.source != "none" and sur.form == "hstep" and sur.usage == "generation"
     short = N * min(sur.horizon, T) + explorers
     per_gen = theta * real + (1 - theta) * short if surrogate_on else real
     gens = -(-c.frames // int(round(per_gen)))
-    return {"frames_per_generation": per_gen, "generations": gens, "sequential_steps": gens * T,
+    tests = -(-gens // c.test_every) if c.num_test_episodes else 0
+    steps = gens * T if N or W == T else tests * T + (gens - tests) * W
+    return {"frames_per_generation": per_gen, "generations": gens, "sequential_steps": steps,
             "updates": max(c.frames - max(c.warmup_frames, c.learning_starts), 0)}
 
 
