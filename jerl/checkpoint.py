@@ -105,8 +105,12 @@ class Checkpointer:
 # orbax refuses zero-size arrays, and MuJoCo's state has several (no actuator activations, no mocap bodies: what
 # persistent explorers carry, see Config.explore_window). They hold nothing, so they are saved as empty nodes and
 # made again from the abstract state on restore; a state without any is saved exactly as before.
+def _is_empty(x) -> bool:
+    return np.prod(x.shape) == 0
+
+
 def _empty_to_none(tree):
-    return jax.tree.map(lambda x: None if np.prod(x.shape) == 0 else x, tree)
+    return jax.tree.map(lambda x: None if _is_empty(x) else x, tree)
 
 
 def _refill_empty(abstract, restored):
@@ -117,7 +121,7 @@ def _refill_empty(abstract, restored):
         x = np.zeros(like.shape, like.dtype)
         sharding = getattr(like, "sharding", None)
         return jax.device_put(x, sharding) if sharding is not None else jax.numpy.asarray(x)
-    return jax.tree.unflatten(treedef, [empty(a) if np.prod(a.shape) == 0 else next(kept) for a in leaves])
+    return jax.tree.unflatten(treedef, [empty(a) if _is_empty(a) else next(kept) for a in leaves])
 
 
 def _set_aside(step_dir: str) -> str:

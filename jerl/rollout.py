@@ -69,7 +69,7 @@ class Carried:
     def at_end(cls, traj: Trajectory, members: slice) -> "Carried":
         """Where ``members`` of ``traj`` stand at its end, to be continued by the next rollout."""
         return cls(states=jax.tree.map(lambda x: x[members], traj.last_states),
-                       returns=traj.open_return[members])
+                   returns=traj.open_return[members])
 
 
 Policy = Callable[[jax.Array, jax.Array], jax.Array]   # (obs [B, *obs], key) -> actions [B, A]

@@ -37,7 +37,7 @@ def plan(preset_config, theta: float, episode_length: int) -> dict:
     per_gen = theta * real + (1 - theta) * short if surrogate_on else real
     gens = -(-c.frames // int(round(per_gen)))
     tests = -(-gens // c.test_every) if c.num_test_episodes else 0
-    steps = gens * T if N or W == T else tests * T + (gens - tests) * W
+    steps = gens * T if N else tests * T + (gens - tests) * W
     return {"frames_per_generation": per_gen, "generations": gens, "sequential_steps": steps,
             "updates": max(c.frames - max(c.warmup_frames, c.learning_starts), 0)}
 
