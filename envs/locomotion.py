@@ -22,12 +22,19 @@ class BraxEnv(Env):
     """``inner`` is the Brax ``State``; ``terminated`` is Brax's ``done`` (unhealthy), never the time limit,
     because the Brax env is used bare, without Brax's EpisodeWrapper/AutoResetWrapper."""
 
-    def __init__(self, name: str, backend: str = "mjx", episode_length: int = 1000, **kwargs):
+    def __init__(self, name: str, backend: str = "mjx", episode_length: int = 1000, impl: str = "jax", **kwargs):
         check_backend(backend)
         episode_length = check_episode_length(episode_length)
+        from envs.mjx_pipeline import check_impl
+        if check_impl(impl) != "jax" and backend != "mjx":
+            raise ValueError(f"impl={impl!r} is an implementation of MJX: it needs backend 'mjx', got {backend!r}")
         from brax import envs as brax_envs
 
         self.brax_env = brax_envs.get_environment(name, backend=backend, **kwargs)
+        if impl != "jax":
+            # MJX's Warp implementation behind Brax's task code (envs.mjx_pipeline says why it is swapped in).
+            from envs.mjx_pipeline import Pipeline
+            self.brax_env._pipeline = Pipeline(self.brax_env.sys, impl)
         # Brax's own observation_size runs a full eager reset; shape inference only needs a trace.
         obs = jax.eval_shape(self.brax_env.reset, jax.random.PRNGKey(0)).obs
         self.spec = EnvSpec(name, tuple(obs.shape), self.brax_env.action_size, episode_length)

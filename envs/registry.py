@@ -1,6 +1,7 @@
 """``envs.make(name, **options)``: one place that knows every task by name."""
 from __future__ import annotations
 
+import re
 from typing import Callable
 
 from envs.base import Env
@@ -26,7 +27,15 @@ def make(name: str, **options) -> Env:
     _load_all()
     if name not in _REGISTRY:
         raise ValueError(f"unknown env {name!r}: env must be one of {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[name](**options)
+    try:
+        return _REGISTRY[name](**options)
+    except TypeError as e:
+        # A task's options are its constructor's keyword arguments; name the one it does not take.
+        bad = re.search(r"unexpected keyword argument '(\w+)'", str(e))
+        if bad and bad.group(1) in options:
+            raise ValueError(f"env {name!r} has no option {bad.group(1)!r} (given: "
+                             f"{', '.join(sorted(options))})") from None
+        raise
 
 
 def _load_all():

@@ -21,6 +21,7 @@ def train(
     keep_checkpoints: Optional[int] = None,
     backend: Optional[str] = None,
     episode_length: Optional[int] = None,
+    impl: Optional[str] = None,
     pop_size: Optional[int] = None,
     num_envs: Optional[int] = None,
     gens_per_chunk: Optional[int] = None,
@@ -48,6 +49,8 @@ def train(
         keep_checkpoints: how many checkpoints to keep; default 3, or on --resume the run's own.
         backend: physics backend of Brax tasks (mjx, positional, generalized, spring).
         episode_length: time limit of an episode.
+        impl: MJX's implementation for Brax tasks on the mjx backend: jax (Brax's, the default) or warp (MuJoCo
+            Warp; NVIDIA GPUs with warp-lang installed).
         pop_size: population size (EA presets).
         num_envs: RL exploration episodes per generation.
         gens_per_chunk: generations per compiled chunk; logging happens between chunks.
@@ -74,7 +77,8 @@ def train(
     run_flags = {k: v for k, v in {"frames": frames, "ea.pop_size": pop_size, "num_envs": num_envs,
                                    "gens_per_chunk": gens_per_chunk, "visit_bins": visit_bins}.items()
                  if v is not None}
-    env_flags = {k: v for k, v in dict(backend=backend, episode_length=episode_length).items() if v is not None}
+    env_flags = {k: v for k, v in dict(backend=backend, episode_length=episode_length, impl=impl).items()
+                 if v is not None}
     if resume is not None:
         if out is not None and os.path.abspath(out) != os.path.abspath(resume):
             raise SystemExit(f"--out {out} with --resume {resume}: a resumed run goes on in its own folder; copy "

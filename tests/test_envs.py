@@ -174,6 +174,42 @@ def test_bad_backend(name):
         envs.make(name, backend="bogus")
 
 
+def test_an_option_a_task_does_not_take_is_named():
+    with pytest.raises(ValueError, match="env 'pendulum' has no option 'impl'"):
+        envs.make("pendulum", impl="warp")
+
+
+def test_bad_mjx_impl_names_the_option():
+    with pytest.raises(ValueError, match="impl must be one of jax, warp, got 'bogus'"):
+        envs.make("ant", impl="bogus")
+    with pytest.raises(ValueError, match="needs backend 'mjx'"):
+        envs.make("ant", impl="warp", backend="positional")
+
+
+def test_mjx_pipeline_carries_braxs_solver_options_and_gives_braxs_steps():
+    """The pipeline that puts MJX's other implementation behind Brax's task code, run with the JAX implementation,
+    equals Brax's own pipeline bit for bit; and the MuJoCo model it puts on the device has the solver options Brax
+    set on its System (Ant: Newton, 1 iteration, 4 line-search iterations, Euler damping off), not the XML's."""
+    import mujoco
+    from envs.mjx_pipeline import Pipeline, mj_model_of
+
+    ours, brax_own = envs.make("ant"), envs.make("ant")
+    mj = mj_model_of(ours.brax_env.sys)
+    assert (mj.opt.solver, mj.opt.iterations, mj.opt.ls_iterations) == (mujoco.mjtSolver.mjSOL_NEWTON, 1, 4)
+    assert mj.opt.disableflags == mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+    assert ours.brax_env.sys.mj_model.opt.iterations != 1         # the XML's own value, which Brax overrides
+    ours.brax_env._pipeline = Pipeline(ours.brax_env.sys, "jax")
+
+    def play(env):
+        def step(s, action):
+            s = env.step(s, action)
+            return s, (s.obs, s.reward, s.terminated, s.inner.pipeline_state.qpos)
+        s = env.reset(jax.random.PRNGKey(3))
+        return [s.obs, *jax.lax.scan(step, s, jnp.linspace(-0.3, 0.3, 3)[:, None] * jnp.ones((3, 8)))[1]]
+    for a, b in zip(jax.jit(lambda: play(ours))(), jax.jit(lambda: play(brax_own))()):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 @pytest.mark.parametrize("name", ["pendulum", "point", "hopper", "swimmer"])
 def test_bad_episode_length(name):
     with pytest.raises(ValueError, match="episode_length"):
