@@ -71,7 +71,7 @@ def _opcode(rest: str) -> str:
 
 
 def parse_hlo(text: str) -> tuple[dict, str]:
-    """``{computation: [(opcode, {role: callee}, attrs)]}`` and the entry computation's name."""
+    """``{computation: [(opcode, {role: callee}, attrs, instruction name)]}`` and the entry computation's name."""
     comps, entry, current = {}, None, None
     for line in text.splitlines():
         if not line.startswith(" ") and line.rstrip().endswith("{"):
@@ -93,7 +93,7 @@ def parse_hlo(text: str) -> tuple[dict, str]:
         branches = _BRANCHES.search(rest)
         if branches:
             callees["branches"] = [b.strip().lstrip("%") for b in branches.group(1).split(",") if b.strip()]
-        comps[current].append((_opcode(rest), callees, rest))
+        comps[current].append((_opcode(rest), callees, rest, m.group(1)))
     if entry is None:
         raise ValueError("no ENTRY computation in the HLO text")
     return comps, entry
@@ -105,17 +105,12 @@ def loop_tree(comps: dict, name: str, depth: int = 0, trip=None) -> dict:
 
     def visit(comp):
         nonlocal own
-        for op, callees, rest in comps.get(comp, []):
+        for op, callees, rest, _ in comps.get(comp, []):
             if op == "while":
                 t = _TRIP.search(rest)
                 body = loop_tree(comps, callees["body"], depth + 1, int(t.group(1)) if t else None)
                 body["kernels_per_iteration"] += count_flat(comps, callees["condition"])
-                name = _OP_NAME.search(rest)
-                # The loop's own op is named ".../<scope>/while", or ".../vmap(<scope>)/while" under vmap (ops
-                # nested in it carry the scope further up their path).
-                path = re.sub(r"vmap\(|\)", "", name.group(1)) if name else ""
-                # jerl's loops have traced bounds; a fixed-trip loop under the scope is a helper's (a PRNG's rounds).
-                body["name"] = next((n for n in NAMED if path.endswith(f"/{n}/while") and not t), "")
+                body["name"] = _loop_name(rest)
                 if body["name"]:
                     body["parts"] = _summed(parts(comps, callees[k], body["name"]) for k in ("body", "condition"))
                 loops.append(body)
@@ -130,6 +125,51 @@ def loop_tree(comps: dict, name: str, depth: int = 0, trip=None) -> dict:
                 own += 1
     visit(name)
     return {"computation": name, "depth": depth, "trip_count": trip, "kernels_per_iteration": own, "loops": loops}
+
+
+def _loop_name(rest: str) -> str:
+    """Which of jerl's ``NAMED`` loops a ``while`` instruction (its right-hand side) is, or ""."""
+    name = _OP_NAME.search(rest)
+    # The loop's own op is named ".../<scope>/while", or ".../vmap(<scope>)/while" under vmap (ops nested in it
+    # carry the scope further up their path).
+    path = re.sub(r"vmap\(|\)", "", name.group(1)) if name else ""
+    # jerl's loops have traced bounds; a fixed-trip loop under the scope is a helper's (a PRNG's rounds).
+    return next((n for n in NAMED if path.endswith(f"/{n}/while") and not _TRIP.search(rest)), "")
+
+
+def instruction_index(comps: dict, entry: str) -> dict:
+    """``{instruction name: (loop, part, direct)}`` for every instruction that launches work: ``loop`` the innermost
+    of jerl's named loops it runs in ("" outside them), ``part`` its part there (``part_of``, inherited as in
+    ``parts``), ``direct`` whether it sits in that loop's body itself (so it runs exactly once per iteration; the
+    condition runs once more) rather than in the condition or in a loop, conditional or call nested there. A profile's events name the instruction
+    that launched them (``hlo_op``); this says where each belongs. ``while``, ``conditional`` and ``call`` are
+    indexed with part "control" (they launch nothing of their own but may leave events)."""
+    index = {}
+
+    def visit(comp, loop, inherited, direct):
+        for op, callees, rest, name in comps.get(comp, []):
+            own = part_of(rest, loop) if loop else "outside"
+            own = inherited if own == "other" else own
+            if op in CONTROL:
+                # The control op's own events (a CPU's thunk around what it runs; a GPU's copy of a loop's
+                # predicate to the host) overlap or stand beside its kernels: indexed, but as "control".
+                index[name] = (loop, "control", False)
+            if op == "while":
+                named = _loop_name(rest)
+                for k in ("body", "condition"):
+                    if named:
+                        visit(callees[k], named, "other", k == "body")
+                    else:
+                        visit(callees[k], loop, own, False)
+            elif op == "conditional":
+                for b in _branches(callees):
+                    visit(b, loop, own, False)
+            elif op == "call":
+                visit(callees["to_apply"], loop, own, False)
+            elif op and op not in FREE:
+                index[name] = (loop, own, direct)
+    visit(entry, "", "outside", False)
+    return index
 
 
 def part_of(rest: str, anchor: str) -> str:
@@ -153,7 +193,7 @@ def parts(comps: dict, name: str, anchor: str, inherited: str = "other") -> dict
     conditional and a call are looked into; what in them has no part of its own (a loop's counter, the copies XLA
     adds to its carry) goes to the part of the instruction that runs them (MJX's substep loop: the env's)."""
     counted = []                        # ({part: launches}, how many times it runs)
-    for op, callees, rest in comps.get(name, []):
+    for op, callees, rest, _ in comps.get(name, []):
         own = part_of(rest, anchor)
         own = inherited if own == "other" else own
         if op == "while":

@@ -189,21 +189,25 @@ def test_kernel_parts_follow_the_op_name_after_the_named_loop():
     assert part_of("f32[4]{0} copy(%x)", "rollout") == "other"
 
 
-def test_kernel_parts_of_a_named_loop_add_up_to_its_count():
+def _rollout_like(x, n):
+    """A loop named like jerl's rollout whose body has a policy part and an env part."""
     import jax
     import jax.numpy as jnp
-    from benchmarks.kernels import kernels, named_loops, named_parts
 
     def body(i, x):
         with jax.named_scope("policy"):
             a = jnp.tanh(x @ x.T)
         with jax.named_scope("env_step"):
             return jnp.sin(a) * 2.0 + jnp.cos(x)
+    with jax.named_scope("rollout"):
+        return jax.lax.fori_loop(0, n, body, x)
 
-    def f(x, n):
-        with jax.named_scope("rollout"):
-            return jax.lax.fori_loop(0, n, body, x)
-    tree = kernels(f, jnp.ones((4, 4)), 3)
+
+def test_kernel_parts_of_a_named_loop_add_up_to_its_count():
+    import jax.numpy as jnp
+    from benchmarks.kernels import kernels, named_loops, named_parts
+
+    tree = kernels(_rollout_like, jnp.ones((4, 4)), 3)
     counted = named_parts(tree)["rollout"]
     assert {"policy", "env_step"} <= set(counted)
     assert sum(counted.values()) == named_loops(tree)["rollout"]
@@ -288,6 +292,73 @@ def test_kernel_parts_of_a_nested_loop_go_to_the_part_that_runs_it():
     # the env's 5 substeps of sine + copy + counter add + compare, the unnamed three inheriting the env's part.
     assert named_parts(tree)["rollout"] == {"policy": 1, "other": 2, "env_step": 20}
     assert named_loops(tree)["rollout"] == 23
+
+
+def test_instruction_index_places_each_kernel_in_its_loop_and_part():
+    from benchmarks.kernels import instruction_index, parse_hlo
+    index = instruction_index(*parse_hlo(NESTED_HLO))
+    # The policy's tanh and the outer counter's add sit in the rollout's body (once per iteration); the env's
+    # substep kernels run in a loop nested there, and the unnamed ones inherit the env's part; the compare of the
+    # rollout's condition runs once more than the body, so it is not "direct".
+    assert index["p"] == ("rollout", "policy", True)
+    assert index["y"] == ("rollout", "env_step", False) and index["c"] == ("rollout", "env_step", False)
+    assert index["w"] == ("rollout", "control", False)      # the env's substep loop: a control op in the rollout
+    assert index["lt"][0] == "rollout" and not index["lt"][2]
+    assert "x" not in index and "zero" not in index          # parameters and constants launch nothing
+
+
+def test_profile_summary_counts_trips_times_and_idle_share():
+    from benchmarks.profile import busy_ns, summarise
+    index = {"pol": ("rollout", "policy", True), "sim": ("rollout", "env_step", False),
+             "cnt": ("rollout", "other", True), "top": ("", "outside", False), "w": ("", "control", False)}
+    ev = lambda op, a, b: {"op": op, "start_ns": float(a), "end_ns": float(b), "line": "s"}  # noqa: E731
+    # Three rollout iterations: pol (2 us) and cnt (1 us) once each, sim (1 us) twice; a top-level kernel (4 us);
+    # a control event that spans everything; one event of an instruction the HLO does not have.
+    events, t = [], 0
+    for _ in range(3):
+        for op, d in (("pol", 2000), ("sim", 1000), ("sim", 1000), ("cnt", 1000)):
+            events.append(ev(op, t, t + d))
+            t += d + 500                                     # 500 ns idle after every kernel
+    events += [ev("top", t, t + 4000), ev("w", 0, 10), ev("gone", t + 4000, t + 5000)]
+    assert busy_ns([ev("a", 0, 10), ev("b", 5, 20), ev("c", 30, 40)]) == 30.0
+    # A GPU's command buffer: the kernel's hlo_op is the buffer's, its own name is the instruction's kernel.
+    index["loop_add_fusion.2"] = ("rollout", "policy", False)
+    in_buffer = {**ev("command_buffer_9", t + 5000, t + 5000), "name": "loop_add_fusion_2"}
+    events.append(in_buffer)
+    r = summarise(events, index, gens=1)
+    assert r["loops"]["rollout"]["parts"]["policy"]["kernels"] == 4 and r["unmapped"] == [("gone", 1)]
+    events.pop()
+    del index["loop_add_fusion.2"]
+    r = summarise(events, index, gens=1)
+    roll = r["loops"]["rollout"]
+    assert roll["iterations"] == 3 and roll["kernels"] == 12 and roll["kernels_per_iteration"] == 4
+    assert abs(roll["device_us_per_iteration"] - 5.0) < 1e-9
+    assert roll["parts"]["policy"]["kernels"] == 3 and abs(roll["parts"]["policy"]["share"] - 0.4) < 1e-9
+    assert r["loops"]["outside"]["kernels"] == 1 and r["control_events"] == 1 and r["unmapped_events"] == 1
+    # The span is 12 kernels and 12 gaps (6,000 ns of gaps), then top and the unknown event: 26,000 ns in all,
+    # of which 6,000 idle.
+    assert r["span_ms"] == 0.026 and abs(r["idle_share"] - 6000 / 26000) < 1e-9
+    # A loop whose condition ran but whose body never did (no updates in the traced generation) has no trips, and
+    # the table says why rather than dividing by zero.
+    from benchmarks.profile import table
+    index["cond"] = ("learner_updates", "other", False)
+    r = summarise(events + [ev("cond", t + 6000, t + 6100)], index, gens=1)
+    assert r["loops"]["learner_updates"]["iterations"] is None
+    r.update(algo="td3", env="toy", seeds=1, device="cpu", jax="x", source="host")
+    assert any("never ran" in line for line in table(r))
+
+
+def test_profile_of_a_real_trace_finds_the_named_loop_and_its_trips(tmp_path):
+    import jax
+    import jax.numpy as jnp
+    from benchmarks.profile import traced
+
+    x, n = jnp.ones((8, 8)), jnp.int32(7)
+    compiled = jax.jit(_rollout_like).lower(x, n).compile()
+    r = traced(compiled, lambda: compiled(x, n), 2, str(tmp_path))
+    roll = r["loops"]["rollout"]
+    assert r["events"] > 0 and r["unmapped_events"] == 0
+    assert roll["iterations"] == 14 and {"policy", "env_step"} <= set(roll["parts"])
 
 
 def test_peer_table_compares_cut_short_runs_at_the_frames_all_reached(tmp_path, capsys):
