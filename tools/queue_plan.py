@@ -75,6 +75,11 @@ def main():
                         "or 'default=MS' for the rest (a point-mass maze steps far faster than MJX's Ant)")
     p.add_argument("--updates-per-s", nargs="+", default=[], metavar="ALGO=RATE",
                    help="per-seed learner rates; 'default=RATE' for the rest")
+    p.add_argument("--overhead", type=float, default=1.4,
+                   help="expected wall time over the floor (compiles, logging, checkpoints): TD3 on Ant took 1.4x")
+    p.add_argument("--session-s", type=float, default=1800.0,
+                   help="device time one session holds: a run's replay buffer does not outlive its machine, so a "
+                        "run must finish within one")
     a = p.parse_args()
     from jerl import presets
     from jerl.algorithm import ERL
@@ -82,7 +87,8 @@ def main():
     rates = _by_name(a.updates_per_s)
     step_ms = _by_name(a.ms_per_step)
     total = 0.0
-    print("| run | generations | sequential steps | updates | env s | learner s | total s |\n|---|---|---|---|---|---|---|")
+    print(f"| run | generations | sequential steps | updates | env s | learner s | total s | x{a.overhead:g} | fits a "
+          f"session ({a.session_s:,.0f} s) |\n|---|---|---|---|---|---|---|---|---|")
     for name, flags in _queue_runs(a.queue):
         algo, env = _flag(flags, "--algo", "evorainbow"), _flag(flags, "--env", "pendulum")
         overrides = _parse_config(_flag(flags, "--cfg", [], many=True))
@@ -100,8 +106,10 @@ def main():
         env_s = r["sequential_steps"] * ms / 1e3
         learn_s = r["updates"] / rate if rate else float("nan")
         total += env_s + learn_s
+        expected = a.overhead * (env_s + learn_s)
+        fits = "yes" if expected <= a.session_s else "no: needs a cheaper step or update"
         print(f"| {name} | {r['generations']:,} | {r['sequential_steps']:,} | {r['updates']:,} | {env_s:,.0f} | "
-              f"{learn_s:,.0f} | {env_s + learn_s:,.0f} |")
+              f"{learn_s:,.0f} | {env_s + learn_s:,.0f} | {expected:,.0f} | {fits} |")
     print(f"\nall runs, one after the other: {total:,.0f} s")
 
 
