@@ -2,9 +2,10 @@
 (``pip install --no-deps metaworld==3.1.1``, as the README's test command and ``.ci/run`` do): those tests are
 skipped where it is not installed. The registry listing and the ImportError are checked everywhere. Each task
 costs minutes on a CPU, most of it building the env (its hand-reset simulation) and compiling; with
-``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` the compile is about 3.5x and the steps about 100x faster, so each
-task's checks run in a fresh process with that flag (it is process-wide and changes float rounding, which the rest
-of the suite, the golden metrics above all, must not see)."""
+``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` the compile is about 3.5x and the steps about 100x faster, and
+with LLVM's optimisation off (``--xla_backend_optimization_level=0``) the compile takes a third less again, so each
+task's checks run in a fresh process with those flags (they are process-wide and change float rounding, which the
+rest of the suite, the golden metrics above all, must not see)."""
 import importlib.util
 import os
 import subprocess
@@ -30,7 +31,9 @@ def test_listed_without_metaworld_and_a_clear_import_error(monkeypatch):
         envs.make("metaworld-push-back")
 
 
-FAST_CPU_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+# A check compiles an MJX program (about 4.7 MB of StableHLO for a step) and runs it a few times: compile speed is
+# what counts.
+FAST_CPU_FLAGS = "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
 
 
 @needs_metaworld
@@ -64,8 +67,11 @@ def _in_fresh_process(check: str, *args: str):
 
 
 def check_task(task):
-    """Reset and step under jit and vmap, frame stacking, the reward's range, the info keys and mocap control."""
-    env = mw.make(task)
+    """Reset and step under jit and vmap, frame stacking, the reward's range, the info keys and mocap control.
+    The hand reset runs on MuJoCo's C engine: these checks do not depend on the arm's last 7e-3 rad, and the MJX
+    hand reset (the default, about 50 s to compile here) is the same code for every task; push-back's fidelity
+    and conformance checks below run it."""
+    env = mw.make(task, hand_reset="c")
     assert env.spec.observation_shape == (39,) and env.spec.action_size == 4 and env.spec.episode_length == 500
     s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 2))
     assert not np.allclose(s.obs[0], s.obs[1])                       # the random vector is re-drawn per episode
