@@ -141,8 +141,8 @@ def instruction_index(comps: dict, entry: str) -> dict:
     """``{instruction name: (loop, part, direct)}`` for every instruction that launches work: ``loop`` the innermost
     of jerl's named loops it runs in ("" outside them), ``part`` its part there (``part_of``, inherited as in
     ``parts``), ``direct`` whether it sits in that loop's body itself (so it runs exactly once per iteration; the
-    condition runs once more) rather than in the condition or in a loop, conditional or call nested there. A profile's events name the instruction
-    that launched them (``hlo_op``); this says where each belongs. ``while``, ``conditional`` and ``call`` are
+    condition runs once more) rather than in the condition or in a loop, conditional or call nested there. A
+    profile's events name the instruction that launched them (``hlo_op``); this says where each belongs. ``while``, ``conditional`` and ``call`` are
     indexed with part "control" (they launch nothing of their own but may leave events)."""
     index = {}
 

@@ -27,6 +27,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+
 def brax_ant():
     """Brax's Ant on MJX: its ``System`` (the solver settings Brax sets, which ``envs.mjx_pipeline`` writes into the
     MuJoCo model for either implementation) and its physics substeps per env step."""
@@ -44,10 +45,9 @@ def make(impl: str, sys, n_frames: int, batch: int, naconmax: int, njmax: int):
     d = jax.jit(jax.vmap(lambda _: pipe.data()))(jnp.arange(batch))
 
     def env_step(d, ctrl):
-        d = d.replace(ctrl=ctrl)
-        for _ in range(n_frames):
-            d = jax.vmap(mjx.step, in_axes=(None, 0))(pipe.model, d)
-        return d
+        # The substeps as a scan, as Brax's PipelineEnv.pipeline_step runs them: the program the task step runs.
+        substep = lambda d, _: (jax.vmap(mjx.step, in_axes=(None, 0))(pipe.model, d), None)  # noqa: E731
+        return jax.lax.scan(substep, d.replace(ctrl=ctrl), None, n_frames)[0]
     return d, env_step
 
 
