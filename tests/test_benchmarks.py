@@ -308,7 +308,7 @@ def test_instruction_index_places_each_kernel_in_its_loop_and_part():
 
 
 def test_profile_summary_counts_trips_times_and_idle_share():
-    from benchmarks.profile import busy_ns, summarise
+    from benchmarks.device_profile import busy_ns, summarise
     index = {"pol": ("rollout", "policy", True), "sim": ("rollout", "env_step", False),
              "cnt": ("rollout", "other", True), "top": ("", "outside", False), "w": ("", "control", False)}
     ev = lambda op, a, b: {"op": op, "start_ns": float(a), "end_ns": float(b), "line": "s"}  # noqa: E731
@@ -340,7 +340,7 @@ def test_profile_summary_counts_trips_times_and_idle_share():
     assert r["span_ms"] == 0.026 and abs(r["idle_share"] - 6000 / 26000) < 1e-9
     # A loop whose condition ran but whose body never did (no updates in the traced generation) has no trips, and
     # the table says why rather than dividing by zero.
-    from benchmarks.profile import table
+    from benchmarks.device_profile import table
     index["cond"] = ("learner_updates", "other", False)
     r = summarise(events + [ev("cond", t + 6000, t + 6100)], index, gens=1)
     assert r["loops"]["learner_updates"]["iterations"] is None
@@ -348,10 +348,18 @@ def test_profile_summary_counts_trips_times_and_idle_share():
     assert any("never ran" in line for line in table(r))
 
 
+def test_no_script_shadows_a_standard_module():
+    # A script's folder is first on sys.path, so benchmarks/profile.py once made `import cProfile` (through warp,
+    # through MJX) read it as the standard library's `profile` and fail in every other script of that folder.
+    names = {f[:-3] for d in ("benchmarks", "tools", "experiments") for f in os.listdir(os.path.join(ROOT, d))
+             if f.endswith(".py")}
+    assert not names & set(sys.stdlib_module_names), names & set(sys.stdlib_module_names)
+
+
 def test_profile_of_a_real_trace_finds_the_named_loop_and_its_trips(tmp_path):
     import jax
     import jax.numpy as jnp
-    from benchmarks.profile import traced
+    from benchmarks.device_profile import traced
 
     x, n = jnp.ones((8, 8)), jnp.int32(7)
     compiled = jax.jit(_rollout_like).lower(x, n).compile()

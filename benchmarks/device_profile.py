@@ -3,9 +3,9 @@ count and their device time, by jerl's named loop (``rollout``: one env step of 
 one trip of the update loop) and by part within it (``env_step``, ``policy``, ``record``, ``replay_sample``, each
 loss, ``adam``, ...), and how much of the traced span the device was idle (launch gaps and host work).
 
-    python benchmarks/profile.py --env ant --algos td3 evorainbow --seeds 3 --warm 3 --gens 1 \
+    python benchmarks/device_profile.py --env ant --algos td3 evorainbow --seeds 3 --warm 3 --gens 1 \
         --cfg warmup_frames=2000 learning_starts=2000 --out profile.json
-    python benchmarks/profile.py --quick               # pendulum, small sizes (a CPU smoke test)
+    python benchmarks/device_profile.py --quick               # pendulum, small sizes (a CPU smoke test)
 
 ``benchmarks/kernels.py`` counts launches from the compiled HLO; this runs the same program (the vmapped
 generation, ``ERL.step``) under ``jax.profiler.trace`` after ``--warm`` untimed generations and reads the trace back
@@ -16,6 +16,13 @@ iteration, so the fewest events among them is the trip count.
 
 On a GPU the events are the kernels on the device's streams (CUPTI); on a CPU they are the thunks of XLA's CPU
 runtime, so a CPU profile shows the shape of the program and its parts, not a GPU's times.
+
+XLA's command buffers are off here unless ``--command-buffers`` is given (``--xla_gpu_enable_command_buffer=``):
+XLA on a GPU records runs of kernels as CUDA graphs by default, and the kernels of a graph reach the trace under
+the graph's name and as thousands of ``memcpy32_post`` events that no HLO instruction owns. The first H100 profile
+(2026-12-22, command buffers on) placed only 535 of a rollout step's 1,191 kernels and found one trip of the update
+loop where a generation makes hundreds. With them off every kernel is its own launch, so the times are those of
+that program; jerl's runs keep XLA's default (item 2 compared it with more command buffers, not with none).
 """
 from __future__ import annotations
 
@@ -213,8 +220,12 @@ def main():
     p.add_argument("--cfg", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="config overrides as jerl train's --cfg takes them (warmup_frames=1000 learning_starts=1000)")
     p.add_argument("--trace-dir", default=None, help="keep the raw trace here (default: a temporary folder)")
+    p.add_argument("--command-buffers", action="store_true",
+                   help="keep XLA's default command buffers (CUDA graphs), whose kernels the trace cannot place")
     p.add_argument("--out", default=None)
     a = p.parse_args()
+    if not a.command_buffers:   # read when the backend starts, which no computation has made it do yet
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_gpu_enable_command_buffer=").strip()
     overrides = {}
     if a.quick:
         a.env, a.seeds = "pendulum", 1
@@ -225,6 +236,7 @@ def main():
         with tempfile.TemporaryDirectory() as tmp:
             r = profile(algo, a.env, a.seeds, a.gens, a.warm, overrides, a.trace_dir or tmp, tuple(a.cfg))
         r["cfg"] = list(a.cfg)
+        r["xla_flags"] = os.environ.get("XLA_FLAGS", "")
         results.append(r)
         print("\n".join(table(r)) + "\n", flush=True)
         if a.out:
