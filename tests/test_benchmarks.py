@@ -107,6 +107,36 @@ def test_queue_plan_counts_generations_steps_and_updates_by_hand():
     assert r["generations"] == 2500 and r["sequential_steps"] == 100 * 1000 + 2400 * 50 and r["updates"] == 990_000
 
 
+def test_queue_plan_fill_counts_the_generations_that_short_episodes_add():
+    from tools.queue_plan import plan
+    from jerl.config import Config
+    c = Config(ea=dict(pop_size=5), surrogate=dict(source="none"), num_envs=1, frames=1_000_000,
+               warmup_frames=10_000, learning_starts=5_000)
+    # 6 x 1000 planned frames a generation; storing a third of them makes 2,000: 500 generations of 1,000 steps.
+    r = plan(c, theta=1.0, episode_length=1000, fill=1 / 3)
+    assert r["generations"] == 500 and r["sequential_steps"] == 500_000 and r["updates"] == 990_000
+    with pytest.raises(ValueError, match="fill"):
+        plan(c, theta=1.0, episode_length=1000, fill=0.0)
+
+
+def test_queue_plan_measures_the_fill_of_a_committed_run():
+    import csv
+    from tools.queue_plan import measured_fill
+    results = os.path.join(ROOT, "experiments", "results", "ant-1m")
+    # TD3's 8 restarting explorers store exactly 8 x 1000 frames a generation: its plan, fill 1.
+    td3 = measured_fill(os.path.join(results, "td3-ant"))
+    assert td3["fill"] == pytest.approx(1.0) and td3["generations"] == [125, 125, 125]
+    # EvoRainbow-Exp (5 actors and the RL actor, whole episodes): frames reached / generations, by hand.
+    run = os.path.join(results, "evorainbow-exp-ant")
+    last = {}
+    with open(os.path.join(run, "metrics.csv")) as f:
+        for row in csv.DictReader(f):
+            last[row["seed"]] = (int(row["frames"]), int(row["generation"]) + 1)
+    want = np.mean([frames / gens for frames, gens in last.values()]) / 6000
+    m = measured_fill(run)
+    assert m["planned_frames_per_generation"] == 6000 and m["fill"] == pytest.approx(want) and 0.2 < want < 0.5
+
+
 def test_queue_plan_rates_by_name_with_a_bare_number_as_the_default():
     from tools.queue_plan import _by_name
     assert _by_name(["0.1", "ant=1.4"]) == {"default": 0.1, "ant": 1.4}
