@@ -91,20 +91,24 @@ def test_queue_plan_counts_generations_steps_and_updates_by_hand():
     from jerl.config import Config
     c = Config(ea=dict(pop_size=5), surrogate=dict(source="critic", form="hstep", horizon=200), num_envs=1,
                frames=1_000_000, warmup_frames=10_000, learning_starts=5_000)
-    # theta 0.2: 0.2 x (5 + 1) x 1000 + 0.8 x (5 x 200 + 1000) = 2800 frames per generation on average.
+    # The RL warm-up first: the one explorer alone stores its 10,000 frames in 10,000 steps (10 generations if
+    # its episodes ran whole). Then, at theta 0.2, 0.2 x (5 + 1) x 1000 + 0.8 x (5 x 200 + 1000) = 2800 frames
+    # per generation on average: 990,000 / 2800 -> 354 generations of 1,000 steps.
     r = plan(c, theta=0.2, episode_length=1000)
-    assert r["frames_per_generation"] == pytest.approx(2800)
-    assert r["generations"] == 358 and r["sequential_steps"] == 358_000 and r["updates"] == 990_000
-    # No H-step surrogate: every generation is real, whatever theta says.
+    assert r["frames_per_generation"] == pytest.approx(2800) and r["warmup_generations"] == 10
+    assert r["generations"] == 364 and r["sequential_steps"] == 10_000 + 354_000 and r["updates"] == 990_000
+    # No H-step surrogate: every generation is real, whatever theta says (990,000 / 6,000 = 165).
     r = plan(c.replace(surrogate=dict(source="none")), theta=0.2, episode_length=1000)
-    assert r["generations"] == 167
-    # Persistent explorers, no population: 8 x 50 = 400 frames and 50 steps per generation, except the 100 of
-    # the 2,500 generations that test (every 25th), which last the whole 1,000-step test episode.
+    assert r["generations"] == 10 + 165
+    # Persistent explorers, no population: 8 x 50 = 400 frames and 50 steps per generation; the warm-up's
+    # 10,000 frames are 25 such generations and 10,000 / 8 = 1,250 steps. Of the 2,475 generations after it,
+    # the 99 that test (every 25th) last the whole 1,000-step test episode.
     td3 = Config(ea=dict(name="none", pop_size=0), surrogate=dict(source="none"), interaction=dict(soft_update=False),
                  learner=dict(use_pevfa=False, architecture="private"), num_envs=8, restart_explorers=True,
                  explore_window=50, test_every=25, frames=1_000_000, warmup_frames=10_000, learning_starts=5_000)
     r = plan(td3, theta=1.0, episode_length=1000)
-    assert r["generations"] == 2500 and r["sequential_steps"] == 100 * 1000 + 2400 * 50 and r["updates"] == 990_000
+    assert r["generations"] == 25 + 2475 and r["updates"] == 990_000
+    assert r["sequential_steps"] == 1250 + 99 * 1000 + 2376 * 50
 
 
 def test_queue_plan_fill_counts_the_generations_that_short_episodes_add():
@@ -112,9 +116,10 @@ def test_queue_plan_fill_counts_the_generations_that_short_episodes_add():
     from jerl.config import Config
     c = Config(ea=dict(pop_size=5), surrogate=dict(source="none"), num_envs=1, frames=1_000_000,
                warmup_frames=10_000, learning_starts=5_000)
-    # 6 x 1000 planned frames a generation; storing a third of them makes 2,000: 500 generations of 1,000 steps.
+    # 6 x 1000 planned frames a generation; storing a third of them makes 2,000: after the warm-up's 10,000
+    # steps, 990,000 / 2,000 = 495 generations of 1,000 steps.
     r = plan(c, theta=1.0, episode_length=1000, fill=1 / 3)
-    assert r["generations"] == 500 and r["sequential_steps"] == 500_000 and r["updates"] == 990_000
+    assert r["generations"] == 10 + 495 and r["sequential_steps"] == 10_000 + 495_000 and r["updates"] == 990_000
     with pytest.raises(ValueError, match="fill"):
         plan(c, theta=1.0, episode_length=1000, fill=0.0)
 
@@ -123,18 +128,28 @@ def test_queue_plan_measures_the_fill_of_a_committed_run():
     import csv
     from tools.queue_plan import measured_fill
     results = os.path.join(ROOT, "experiments", "results", "ant-1m")
-    # TD3's 8 restarting explorers store exactly 8 x 1000 frames a generation: its plan, fill 1.
+    # TD3's 8 restarting explorers store exactly 8 x 1000 frames a generation: its plan, fill 1, the warm-up's
+    # 10,000 frames in 2 generations, and every seed's update loop as long as the others'.
     td3 = measured_fill(os.path.join(results, "td3-ant"))
     assert td3["fill"] == pytest.approx(1.0) and td3["generations"] == [125, 125, 125]
-    # EvoRainbow-Exp (5 actors and the RL actor, whole episodes): frames reached / generations, by hand.
+    assert td3["warmup_generations"] == [2, 2, 2] and td3["update_spread"] == pytest.approx(1.0, abs=0.01)
+    # EvoRainbow-Exp (5 actors and the RL actor, whole episodes), by hand: a generation is after the warm-up when
+    # the RL frames before it (the previous row's) reach 10,000.
     run = os.path.join(results, "evorainbow-exp-ant")
-    last = {}
+    post, before = {}, {}
     with open(os.path.join(run, "metrics.csv")) as f:
         for row in csv.DictReader(f):
-            last[row["seed"]] = (int(row["frames"]), int(row["generation"]) + 1)
-    want = np.mean([frames / gens for frames, gens in last.values()]) / 6000
+            seed = row["seed"]
+            frames, rl = before.get(seed, (0, 0))
+            if rl >= 10_000:
+                n, total = post.get(seed, (0, 0))
+                post[seed] = (n + 1, total + int(row["frames"]) - frames)
+            before[seed] = (int(row["frames"]), int(row["rl_frames"]))
+    want = np.mean([total / n for n, total in post.values()]) / 6000
     m = measured_fill(run)
-    assert m["planned_frames_per_generation"] == 6000 and m["fill"] == pytest.approx(want) and 0.2 < want < 0.5
+    assert m["planned_frames_per_generation"] == 6000 and m["fill"] == pytest.approx(want) and 0.5 < want < 0.8
+    assert [g - w for g, w in zip(m["generations"], m["warmup_generations"])] == [post[k][0] for k in sorted(post, key=int)]
+    assert m["update_spread"] > 1.0
 
 
 def test_queue_plan_rates_by_name_with_a_bare_number_as_the_default():

@@ -16,12 +16,16 @@ to compile, so budget about 1.4x the plan.
 
 Episodes that end early make runs LONGER, not shorter: a generation then stores fewer frames, while it still
 lasts until its longest episode (the greedy tests' included) ends, so a run needs more generations of about the
-same length. ``--fill ENV=F`` says what share of the planned frames a real generation stores; ``--measure RUN...``
-reads it from finished or paused run folders (EvoRainbow-Exp on Ant, 2026-12-22: 0.33, that is 499 generations
-where the plan without it has 167, and a wall time 1.04x the plan with it).
+same length. ``--fill ENV=F`` says what share of the planned frames a generation after the RL warm-up stores;
+``--measure RUN...`` reads it from finished or paused run folders, with the update spread (``--spread``): seeds
+vmapped in one program that store different frames a generation all wait for the one with the most updates.
+The RL warm-up is planned apart: only the explorers play, so it costs its frames / explorers steps (its
+generation count is a lower bound where random episodes end early; its steps are not). EvoRainbow-Exp on Ant
+(2026-12-22): 251-266 warm-up generations, then fill 0.66 and spread 1.25; the plan with them is 597 s, and the
+run took 932 s on an H100.
 
     python tools/queue_plan.py --measure experiments/results/ant-1m/evorainbow-exp-ant
-    python tools/queue_plan.py tools/ant-1m.queue --ms-per-step 1.4 --updates-per-s 5300 --fill ant=0.33
+    python tools/queue_plan.py tools/ant-1m.queue --ms-per-step 1.4 --updates-per-s 5300 --fill ant=0.66 --spread 1.25
 """
 from __future__ import annotations
 
@@ -47,31 +51,48 @@ def plan(preset_config, theta: float, episode_length: int, fill: float = 1.0) ->
     surrogate_on = N > 0 and sur.source != "none" and sur.form == "hstep" and sur.usage == "generation"
     short = N * min(sur.horizon, T) + explorers
     per_gen = theta * real + (1 - theta) * short if surrogate_on else real
-    gens = -(-c.frames // max(int(round(per_gen * fill)), 1))
+    # The RL warm-up: only the E explorers play (random actions), nobody is tested after the first generation,
+    # nothing trains; E explorers in parallel store E frames a step, so it costs its frames / E steps.
+    warm = min(c.warmup_frames, c.frames) if c.num_envs else 0
+    warm_gens, warm_steps = (-(-warm // explorers), -(-warm // c.num_envs)) if warm else (0, 0)
+    gens = -(-(c.frames - warm) // max(int(round(per_gen * fill)), 1))
     tests = -(-gens // c.test_every) if c.num_test_episodes else 0
     steps = gens * T if N else tests * T + (gens - tests) * W
-    return {"frames_per_generation": per_gen, "generations": gens, "sequential_steps": steps,
-            "updates": max(c.frames - max(c.warmup_frames, c.learning_starts), 0)}
+    return {"frames_per_generation": per_gen, "generations": warm_gens + gens, "warmup_generations": warm_gens,
+            "sequential_steps": warm_steps + steps, "updates": max(c.frames - max(c.warmup_frames, c.learning_starts), 0)}
 
 
 def measured_fill(run_dir: str) -> dict:
-    """A run folder's frames per generation against its plan's: the fill that ``plan`` takes (the mean over seeds
-    of frames reached / generations played, divided by the plan's frames per generation)."""
+    """A run folder's frames per generation after the RL warm-up against its plan's: the fill that ``plan`` takes
+    (the mean over seeds of frames stored / generations played after the warm-up, divided by the plan's frames per
+    generation). Also the updates the vmapped run paid for: its update loop runs, each generation, as many trips
+    as the seed that stored the most frames needs, so ``update_spread`` (those summed, over one seed's updates) is
+    what the learner's time is multiplied by."""
     import csv
 
     from jerl.algorithm import ERL
     from jerl.train import load_run
     config, hps, seeds = load_run(run_dir)
     planned = plan(config, float(hps[0].theta), ERL(config).env.spec.episode_length)["frames_per_generation"]
-    last = {}
+    seeds, most = {}, {}      # per seed: generations, after warm-up (generations, frames); per generation: max updates
     with open(os.path.join(run_dir, "metrics.csv")) as f:
         for row in csv.DictReader(f):
-            last[row["seed"]] = (int(row["generation"]) + 1, int(row["frames"]))
-    if not last:
-        raise ValueError(f"{run_dir}/metrics.csv has no generations yet")
-    per_gen = sum(frames / gens for gens, frames in last.values()) / len(last)
-    return {"run": run_dir, "seeds": len(last), "generations": [g for g, _ in last.values()],
-            "frames_per_generation": per_gen, "planned_frames_per_generation": planned, "fill": per_gen / planned}
+            gens, frames, rl_frames, post = seeds.get(row["seed"], (0, 0, 0, (0, 0)))
+            stored = int(row["frames"]) - frames
+            if rl_frames >= config.warmup_frames:          # this generation started after the warm-up
+                post = (post[0] + 1, post[1] + stored)
+            seeds[row["seed"]] = (gens + 1, int(row["frames"]), int(row["rl_frames"]), post)
+            g = int(row["generation"])
+            most[g] = max(most.get(g, 0), int(float(row["n_updates"])))
+    if not seeds or not any(post[0] for *_, post in seeds.values()):
+        raise ValueError(f"{run_dir}/metrics.csv has no generation after the RL warm-up yet")
+    played = [post for *_, post in seeds.values() if post[0]]
+    per_gen = sum(frames / gens for gens, frames in played) / len(played)
+    one_seed = max(fr for _, fr, _, _ in seeds.values()) - max(config.warmup_frames, config.learning_starts)
+    return {"run": run_dir, "seeds": len(seeds), "generations": [v[0] for v in seeds.values()],
+            "warmup_generations": [v[0] - v[3][0] for v in seeds.values()],
+            "frames_per_generation": per_gen, "planned_frames_per_generation": planned, "fill": per_gen / planned,
+            "update_spread": sum(most.values()) / one_seed if one_seed > 0 else float("nan")}
 
 
 def _queue_runs(path):
@@ -117,13 +138,18 @@ def main():
     p.add_argument("--fill", nargs="+", default=[], metavar="[ENV=]F",
                    help="share of a generation's planned frames that it stores, per env (episodes that end early; "
                         "--measure gives it); 1 where not given")
+    p.add_argument("--spread", type=float, default=1.0,
+                   help="learner time multiplier for vmapped seeds that store different frames a generation "
+                        "(--measure's update spread)")
     a = p.parse_args()
     if a.measure:
-        print("| run | seeds | generations | frames per generation | planned | fill |\n|---|---|---|---|---|---|")
+        print("| run | seeds | generations (of them warm-up) | frames per generation after warm-up | planned | fill "
+              "| update spread |\n|---|---|---|---|---|---|---|")
         for d in a.measure:
             m = measured_fill(d)
-            print(f"| {d} | {m['seeds']} | {', '.join(map(str, m['generations']))} | {m['frames_per_generation']:,.0f} "
-                  f"| {m['planned_frames_per_generation']:,.0f} | {m['fill']:.2f} |")
+            gens = ", ".join(f"{g} ({w})" for g, w in zip(m["generations"], m["warmup_generations"]))
+            print(f"| {d} | {m['seeds']} | {gens} | {m['frames_per_generation']:,.0f} | "
+                  f"{m['planned_frames_per_generation']:,.0f} | {m['fill']:.2f} | {m['update_spread']:.2f} |")
         return
     if not a.queue or not a.ms_per_step:
         p.error("a plan needs QUEUE and --ms-per-step (or give --measure RUN_DIR...)")
@@ -154,7 +180,7 @@ def main():
         if ms is None:
             p.error(f"--ms-per-step has no value for env {env!r} (give '{env}=MS' or 'default=MS')")
         env_s = r["sequential_steps"] * ms / 1e3
-        learn_s = r["updates"] / rate if rate else float("nan")
+        learn_s = a.spread * r["updates"] / rate if rate else float("nan")
         total += env_s + learn_s
         expected = a.overhead * (env_s + learn_s)
         fits = "yes" if expected <= a.session_s else "no: needs a cheaper step or update"
