@@ -393,6 +393,19 @@ def test_profile_summary_counts_trips_times_and_idle_share():
     assert any("never ran" in line for line in table(r))
 
 
+def test_rollout_step_plays_exactly_the_steps_it_is_timed_at():
+    from benchmarks.rollout_step import jerl_step, raw_step
+    from jerl import presets
+    from jerl.algorithm import ERL
+    config, hp = presets.make("evorainbow", "pendulum", learner=dict(hidden=(8, 8), critic_hidden=(8, 8)),
+                              buffer_size=10_000)
+    erl = ERL(config)
+    # Every member restarts when its episode ends, so each of the N + E recorded members is valid at every step.
+    returns, valid = jerl_step(erl, 2, hp)(7)
+    assert returns.shape == (2, erl.batch_size) and valid.tolist() == [7 * (erl.n_pop + erl.n_explore)] * 2
+    assert raw_step(erl.env, 3)(5).shape == (3, erl.env.spec.observation_size)
+
+
 def test_no_script_shadows_a_standard_module():
     # A script's folder is first on sys.path, so benchmarks/profile.py once made `import cProfile` (through warp,
     # through MJX) read it as the standard library's `profile` and fail in every other script of that folder.
