@@ -394,6 +394,10 @@ class ERL:
             "champion_test_return": nan, "rl_test_return": nan, **tests,
             "params_finite": _all_finite((g.learner, g.ea)),
             "stored_frames": g.stored.sum().astype(jnp.int32),
+            # The sequential steps the rollout played (its longest member, the uncounted tests included) and those
+            # its stored members alone would have needed: what a generation costs, and how much of it the tests add.
+            "rollout_steps": g.traj.length.max(),
+            "train_rollout_steps": g.traj.length[:N + E].max() if N + E else jnp.int32(0),
             **g.quality,
             **g.losses,
         }

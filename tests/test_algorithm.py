@@ -169,6 +169,29 @@ def test_same_key_bit_identical_different_key_differs(point, point_run):
 
 
 # ---- 2. compiles once ----------------------------------------------------------------------------------------------
+def test_tests_cost_time_but_change_no_training_number(point, point_run):
+    """The uncounted test episodes only add sequential steps to a generation: testing every 3rd generation gives
+    the same training, bit for bit (frames, updates, losses, fitness, the final state), and NaN test metrics in
+    between. So ``test_every`` is a pure cost lever for runs whose tests outlast their training episodes; the
+    steps it saves show in ``rollout_steps``."""
+    config = point.config.replace(test_every=3)
+    states, metrics = Compiled(config, point.hp).run(0, POINT_GENS)
+    ref_states, ref_metrics = point_run
+    leaves_equal(states[-1], ref_states[-1])
+    for g, (m, ref) in enumerate(zip(metrics, ref_metrics)):
+        # What the tests cost: a generation without them is as long as its stored members' rollout (on this task
+        # an H-step window of 10 where the tests play whole episodes).
+        assert int(m["rollout_steps"]) == (int(ref["rollout_steps"]) if g % 3 == 0 else int(m["train_rollout_steps"]))
+        for key in sorted(set(ref) - {"rollout_steps"}):
+            if "_test_" in key:
+                if g % 3:
+                    assert np.isnan(np.asarray(m[key], np.float64)).all(), (g, key)
+                else:
+                    np.testing.assert_array_equal(m[key], ref[key], err_msg=f"generation {g}: {key}")
+            else:
+                np.testing.assert_array_equal(m[key], ref[key], err_msg=f"generation {g}: {key}")
+
+
 def test_step_traces_once(point, point_run):
     states, _ = point_run
     s = states[-1]
@@ -868,11 +891,14 @@ def test_persistent_explorers_carry_their_episodes_and_tests_come_every_test_eve
         else:
             assert np.isnan(m["explore_return"]), g       # no episode ended: a window's sum is no return
         warm = g < 2                                      # rl_frames before the generation < 20
-        if g % every == 0 and (not warm or g == 0):
+        tested = g % every == 0 and (not warm or g == 0)
+        if tested:
             np.testing.assert_allclose(m["rl_test_return"], COUNTER_RETURN, rtol=1e-6)
         else:
             assert np.isnan(m["rl_test_return"]), g
         assert int(m["n_updates"]) == (E * W if g >= 2 else 0)
+        # A generation plays its window, or a whole test episode when it tests: the steps the tests add.
+        assert int(m["train_rollout_steps"]) == W and int(m["rollout_steps"]) == (COUNTER_T if tested else W), g
     # The stored steps are consecutive steps of one long episode per explorer: step k of the run at t = k mod T.
     obs = np.asarray(states[-1].buffer.data["obs"][:gens * E * W, 0]).reshape(gens * W, E) * COUNTER_T
     np.testing.assert_allclose(obs, np.tile((np.arange(gens * W) % COUNTER_T)[:, None], (1, E)), atol=1e-4)

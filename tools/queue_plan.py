@@ -74,7 +74,8 @@ def measured_fill(run_dir: str) -> dict:
     from jerl.train import load_run
     config, hps, seeds = load_run(run_dir)
     planned = plan(config, float(hps[0].theta), ERL(config).env.spec.episode_length)["frames_per_generation"]
-    seeds, most = {}, {}      # per seed: generations, after warm-up (generations, frames); per generation: max updates
+    seeds, most, steps = {}, {}, {}  # per seed: generations, after warm-up (generations, frames); per generation:
+    #                                  the most updates, and the most rollout steps (with and without the tests)
     with open(os.path.join(run_dir, "metrics.csv")) as f:
         for row in csv.DictReader(f):
             gens, frames, rl_frames, post = seeds.get(row["seed"], (0, 0, 0, (0, 0)))
@@ -84,6 +85,9 @@ def measured_fill(run_dir: str) -> dict:
             seeds[row["seed"]] = (gens + 1, int(row["frames"]), int(row["rl_frames"]), post)
             g = int(row["generation"])
             most[g] = max(most.get(g, 0), int(float(row["n_updates"])))
+            if "rollout_steps" in row:     # logged since 2026-12-22: the loop's trips, with and without the tests
+                top = steps.get(g, (0, 0))
+                steps[g] = (max(top[0], int(row["rollout_steps"])), max(top[1], int(row["train_rollout_steps"])))
     if not seeds or not any(post[0] for *_, post in seeds.values()):
         raise ValueError(f"{run_dir}/metrics.csv has no generation after the RL warm-up yet")
     played = [post for *_, post in seeds.values() if post[0]]
@@ -92,7 +96,10 @@ def measured_fill(run_dir: str) -> dict:
     return {"run": run_dir, "seeds": len(seeds), "generations": [v[0] for v in seeds.values()],
             "warmup_generations": [v[0] - v[3][0] for v in seeds.values()],
             "frames_per_generation": per_gen, "planned_frames_per_generation": planned, "fill": per_gen / planned,
-            "update_spread": sum(most.values()) / one_seed if one_seed > 0 else float("nan")}
+            "update_spread": sum(most.values()) / one_seed if one_seed > 0 else float("nan"),
+            # the vmapped program's sequential steps: each generation as long as its longest seed's rollout
+            "rollout_steps": sum(a for a, _ in steps.values()) if steps else None,
+            "train_rollout_steps": sum(b for _, b in steps.values()) if steps else None}
 
 
 def _queue_runs(path):
@@ -144,12 +151,14 @@ def main():
     a = p.parse_args()
     if a.measure:
         print("| run | seeds | generations (of them warm-up) | frames per generation after warm-up | planned | fill "
-              "| update spread |\n|---|---|---|---|---|---|---|")
+              "| update spread | sequential steps (without the tests) |\n|---|---|---|---|---|---|---|---|")
         for d in a.measure:
             m = measured_fill(d)
             gens = ", ".join(f"{g} ({w})" for g, w in zip(m["generations"], m["warmup_generations"]))
             print(f"| {d} | {m['seeds']} | {gens} | {m['frames_per_generation']:,.0f} | "
-                  f"{m['planned_frames_per_generation']:,.0f} | {m['fill']:.2f} | {m['update_spread']:.2f} |")
+                  f"{m['planned_frames_per_generation']:,.0f} | {m['fill']:.2f} | {m['update_spread']:.2f} | "
+                  + (f"{m['rollout_steps']:,} ({m['train_rollout_steps']:,}) |" if m["rollout_steps"] is not None
+                     else "not logged (a run from before 2026-12-22) |"))
         return
     if not a.queue or not a.ms_per_step:
         p.error("a plan needs QUEUE and --ms-per-step (or give --measure RUN_DIR...)")
