@@ -23,33 +23,29 @@ import argparse
 import json
 import os
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from benchmarks.throughput import best_of  # noqa: E402
 from jerl import presets  # noqa: E402
 from jerl.algorithm import ERL  # noqa: E402
 from jerl.rollout import rollout  # noqa: E402
 from jerl.train import stack_hparams  # noqa: E402
 
 
-def _best(fn, repeats: int) -> float:
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        out.append(time.perf_counter() - t)
-    return min(out)
-
-
 def per_step_ms(fn, short: int, long: int, repeats: int) -> float:
-    """Milliseconds of one more loop trip: ``fn(steps)`` timed at two trip counts (the first calls compile)."""
+    """Milliseconds of one more loop trip: ``fn(steps)`` timed at two trip counts (the first calls compile); NaN
+    where the longer loop did not take longer (the trips are below the timer's noise: give more --steps)."""
     jax.block_until_ready(fn(short))
     jax.block_until_ready(fn(long))
-    return 1e3 * (_best(lambda: fn(long), repeats) - _best(lambda: fn(short), repeats)) / (long - short)
+    ms = 1e3 * (best_of(lambda: fn(long), repeats) - best_of(lambda: fn(short), repeats)) / (long - short)
+    if ms <= 0:
+        print(f"the {long}-trip loop was no slower than the {short}-trip one: below the timer's noise, "
+              "give more --steps", file=sys.stderr)
+    return ms if ms > 0 else float("nan")
 
 
 def raw_step(env, batch: int):
@@ -98,7 +94,7 @@ def main():
     p.add_argument("--out", default=None)
     a = p.parse_args()
     if a.quick:
-        a.env, a.algos, a.seeds, a.steps, a.repeats = "pendulum", ["evorainbow"], [1], [10, 40], 2
+        a.env, a.algos, a.seeds, a.steps, a.repeats = "pendulum", ["evorainbow"], [1], [20, 400], 3
     short, long = a.steps
     if not 0 < short < long:
         p.error(f"--steps SHORT LONG must satisfy 0 < SHORT < LONG, got {short} {long}")
