@@ -72,29 +72,29 @@ def measured_fill(run_dir: str) -> dict:
 
     from jerl.algorithm import ERL
     from jerl.train import load_run
-    config, hps, seeds = load_run(run_dir)
+    config, hps, _ = load_run(run_dir)
     planned = plan(config, float(hps[0].theta), ERL(config).env.spec.episode_length)["frames_per_generation"]
-    seeds, most, steps = {}, {}, {}  # per seed: generations, after warm-up (generations, frames); per generation:
-    #                                  the most updates, and the most rollout steps (with and without the tests)
+    per_seed, most, steps = {}, {}, {}  # per seed: generations, after warm-up (generations, frames); per generation:
+    #                                     the most updates, and the most rollout steps (with and without the tests)
     with open(os.path.join(run_dir, "metrics.csv")) as f:
         for row in csv.DictReader(f):
-            gens, frames, rl_frames, post = seeds.get(row["seed"], (0, 0, 0, (0, 0)))
+            gens, frames, rl_frames, post = per_seed.get(row["seed"], (0, 0, 0, (0, 0)))
             stored = int(row["frames"]) - frames
             if rl_frames >= config.warmup_frames:          # this generation started after the warm-up
                 post = (post[0] + 1, post[1] + stored)
-            seeds[row["seed"]] = (gens + 1, int(row["frames"]), int(row["rl_frames"]), post)
+            per_seed[row["seed"]] = (gens + 1, int(row["frames"]), int(row["rl_frames"]), post)
             g = int(row["generation"])
             most[g] = max(most.get(g, 0), int(float(row["n_updates"])))
             if "rollout_steps" in row:     # logged since 2026-12-22: the loop's trips, with and without the tests
                 top = steps.get(g, (0, 0))
                 steps[g] = (max(top[0], int(row["rollout_steps"])), max(top[1], int(row["train_rollout_steps"])))
-    if not seeds or not any(post[0] for *_, post in seeds.values()):
+    if not per_seed or not any(post[0] for *_, post in per_seed.values()):
         raise ValueError(f"{run_dir}/metrics.csv has no generation after the RL warm-up yet")
-    played = [post for *_, post in seeds.values() if post[0]]
+    played = [post for *_, post in per_seed.values() if post[0]]
     per_gen = sum(frames / gens for gens, frames in played) / len(played)
-    one_seed = max(fr for _, fr, _, _ in seeds.values()) - max(config.warmup_frames, config.learning_starts)
-    return {"run": run_dir, "seeds": len(seeds), "generations": [v[0] for v in seeds.values()],
-            "warmup_generations": [v[0] - v[3][0] for v in seeds.values()],
+    one_seed = max(fr for _, fr, _, _ in per_seed.values()) - max(config.warmup_frames, config.learning_starts)
+    return {"run": run_dir, "seeds": len(per_seed), "generations": [v[0] for v in per_seed.values()],
+            "warmup_generations": [v[0] - v[3][0] for v in per_seed.values()],
             "frames_per_generation": per_gen, "planned_frames_per_generation": planned, "fill": per_gen / planned,
             "update_spread": sum(most.values()) / one_seed if one_seed > 0 else float("nan"),
             # the vmapped program's sequential steps: each generation as long as its longest seed's rollout
@@ -180,10 +180,10 @@ def main():
         config, hp = presets.make(algo, env)
         config = config.override(overrides)
         T = ERL(config).env.spec.episode_length
-        fill = fills.get(env, fills.get("default", 1.0))
-        if not 0.0 < fill <= 1.0:
-            p.error(f"--fill for {env!r} must be in (0, 1], got {fill:g}")
-        r = plan(config, float(getattr(hp, "theta", 1.0)), T, fill)
+        try:
+            r = plan(config, float(getattr(hp, "theta", 1.0)), T, fills.get(env, fills.get("default", 1.0)))
+        except ValueError as e:
+            p.error(f"--fill for {env!r}: {e}")
         rate = rates.get(algo, rates.get("default"))
         ms = step_ms.get(env, step_ms.get("default"))
         if ms is None:
