@@ -5,7 +5,8 @@ population's and of the RL explorer's stored steps over the whole run, summed ov
         --out experiments/results/heatmaps
 
 Writes OUT/ALGO-ENV/ (the run folder: metrics.csv, final.json, visits.npy [seeds, 2, x bins, y bins]),
-OUT/heatmap-ALGO-ENV-{population,rl}.png and OUT/summary.json (final returns, goal reached).
+OUT/heatmap-ALGO-ENV-{population,rl}.png and OUT/summary.json (final returns, goal reached). For runs made
+elsewhere (`jerl train --visit-bins 8`), `experiments/report.py` draws the same pictures from their folders.
 """
 from __future__ import annotations
 
@@ -23,29 +24,40 @@ import envs  # noqa: E402
 from jerl import presets  # noqa: E402
 from jerl.logger import write_json  # noqa: E402
 from jerl.plots.heatmap import counts_heatmap  # noqa: E402
-from jerl.train import train  # noqa: E402
+from jerl.train import load_run, train  # noqa: E402
 
 
 def run(env_name, algo, seeds, frames, out, bins=8, **overrides):
     config, hp = presets.make(algo, env_name, frames=frames, visit_bins=bins, **overrides)
     run_dir = os.path.join(out, f"{algo}-{env_name}")
     _, summary = train(config, hp, seeds, out_dir=run_dir, progress=False)
-    visits = np.load(os.path.join(run_dir, "visits.npy")).sum(axis=0)        # [2, x, y] over seeds
-    env = envs.make(env_name, **config.env_kwargs)
+    return {**{k: summary[k] for k in summary if k.endswith(("_mean", "_std")) or k in ("wall_s", "frames")},
+            **run_pictures(run_dir, out)}
+
+
+def run_pictures(run_dir: str, out: str) -> dict:
+    """The heatmaps of one maze run folder (its visits.npy, summed over seeds) as
+    OUT/heatmap-ALGO-ENV-{population,rl}.png, and which seeds' stored steps reached the goal."""
+    config, _, seeds = load_run(run_dir)
+    path = os.path.join(run_dir, "visits.npy")
+    if not config.visit_bins or not os.path.exists(path):
+        raise FileNotFoundError(f"{run_dir}: no visits.npy; the run must be made with --visit-bins N (N > 0)")
+    per_seed = np.load(path)                                                  # [seeds, 2, x, y]
+    visits = per_seed.sum(axis=0)
+    env = envs.make(config.env, **config.env_kwargs)
     pictures = {}
     for i, who in enumerate(("population", "rl")):
         if who == "population" and not config.ea.pop_size:
             continue
-        path = os.path.join(out, f"heatmap-{algo}-{env_name}-{who}.png")
-        counts_heatmap(visits[i], env, path, title=f"{algo} on {env_name}: {who} ({len(seeds)} seeds)")
-        pictures[who] = path
+        picture = os.path.join(out, f"heatmap-{config.algo}-{config.env}-{who}.png")
+        counts_heatmap(visits[i], env, picture, title=f"{config.algo} on {config.env}: {who} ({len(seeds)} seeds)")
+        pictures[who] = picture
     # The goal counts as reached by a run whose stored steps entered the goal's bin at least once.
     gx, gy = env.goal
     x0, _, y0, _ = env.position_extent
-    per_seed = np.load(os.path.join(run_dir, "visits.npy"))
+    bins = config.visit_bins
     reached = per_seed[:, :, int((gx - x0) * bins), int((gy - y0) * bins)].sum(axis=1) > 0
-    return {**{k: summary[k] for k in summary if k.endswith(("_mean", "_std")) or k in ("wall_s", "frames")},
-            "goal_bin_visited_per_seed": reached.tolist(), "pictures": pictures}
+    return {"goal_bin_visited_per_seed": reached.tolist(), "pictures": pictures}
 
 
 def main(argv=None):

@@ -4,7 +4,8 @@ manipulation), averaged over the family's tasks, beside the values read from the
 
     python experiments/overview.py experiments/results          # after experiments/report.py on each family
 
-Reads every RESULTS/**/scores.json that ``experiments/report.py`` wrote and writes RESULTS/overview.json,
+Reads every RESULTS/**/scores.json that ``experiments/report.py`` wrote (scores-success.json, its
+``--quantity success`` output, for manipulation) and writes RESULTS/overview.json,
 RESULTS/overview.md and RESULTS/overview.png. A task counts for an algorithm only where both it and the
 baseline have a final score; how many tasks each value averages is in the table. ``--baseline
 locomotion=NAME`` picks another run as a family's baseline (the release-loop TD3 of a folder, say, which
@@ -42,21 +43,31 @@ PAPER = {
 }
 
 
-def load_scores(root: str) -> dict[str, dict[str, dict]]:
-    """{task: {algorithm: summary}} from every scores.json under ``root``; a task found twice is an error (its
-    runs would be scored apart, and one would hide the other)."""
+def load_scores(root: str, name: str = "scores.json") -> dict[str, dict[str, dict]]:
+    """{task: {algorithm: summary}} from every ``name`` (experiments/report.py's scores.json, or
+    scores-success.json) under ``root``; a task found twice is an error (its runs would be scored apart, and one
+    would hide the other)."""
     tasks: dict[str, dict[str, dict]] = {}
     where: dict[str, str] = {}
     for d, _, files in sorted(os.walk(root)):
-        if "scores.json" not in files:
+        if name not in files:
             continue
-        path = os.path.join(d, "scores.json")
+        path = os.path.join(d, name)
         with open(path) as f:
             for task, algos in json.load(f).items():
                 if task in tasks:
                     raise ValueError(f"task {task!r} is scored in both {where[task]} and {path}: put its runs in "
                                      "one family folder and run experiments/report.py there")
                 tasks[task], where[task] = algos, path
+    return tasks
+
+
+def family_scores(root: str) -> dict[str, dict[str, dict]]:
+    """What each family's panel reads: test returns (scores.json) for the families normalised to a baseline, and
+    success rates (scores-success.json, where report.py wrote one) for those shown raw, as manipulation is."""
+    tasks = load_scores(root)
+    raw = {task for members, base in FAMILIES.values() if base is None for task in members}
+    tasks.update({t: s for t, s in load_scores(root, "scores-success.json").items() if t in raw})
     return tasks
 
 
@@ -126,7 +137,7 @@ def main(argv=None):
         if not sep or family not in FAMILIES or not name:
             p.error(f"--baseline expects FAMILY=ALGORITHM with FAMILY one of {', '.join(FAMILIES)}, got {item!r}")
         baselines[family] = name
-    result = overview(load_scores(a.results), baselines)
+    result = overview(family_scores(a.results), baselines)
     if not result:
         raise SystemExit(f"no family under {a.results} has both an algorithm and its baseline scored "
                          "(run experiments/report.py on each family folder first)")

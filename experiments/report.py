@@ -5,7 +5,11 @@ and area under the curve (seed-mean curve, 95% bootstrap band), both normalised 
 
 Reads every run folder under RESULTS (any depth) that holds config.json and metrics.csv; groups them by task.
 Writes RESULTS/scores.json (per task, per algorithm: final, AUC, normalised values, per-seed finals, the curve),
-RESULTS/scores.md (the table) and RESULTS/curves-TASK.png.
+RESULTS/scores.md (the table) and RESULTS/curves-TASK.png; with `--quantity success`, scores-success.json,
+scores-success.md and curves-TASK-success.png beside them, so that a maze family keeps both its returns (which
+experiments/overview.py normalises to SAC's, as the paper's Figure 1 does) and its success rates. Maze runs made with `--visit-bins N` also get the
+paper's Figure 4 pictures, RESULTS/heatmap-ALGO-TASK-{population,rl}.png, and a table of the seeds whose stored
+steps reached the goal (`experiments/maze_heatmaps.py`'s pictures, drawn from the run folders).
 """
 from __future__ import annotations
 
@@ -14,6 +18,7 @@ import json
 import os
 import shlex
 import sys
+import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -42,6 +47,7 @@ def find_runs(root: str) -> dict[str, dict[str, str]]:
 
 def report(root: str, frames: float, metric: str = "best", plot: bool = True, quantity: str = "return") -> dict:
     runs = find_runs(root)
+    suffix = "" if quantity == "return" else f"-{quantity}"
     if not runs:
         raise FileNotFoundError(f"no run folders (config.json + metrics.csv) under {root}")
     out, rows = {}, []
@@ -51,12 +57,42 @@ def report(root: str, frames: float, metric: str = "best", plot: bool = True, qu
         rows += [(task, a, s[a]) for a in sorted(s)]
         if plot:
             from jerl.plots.curves import plot_curves
-            plot_curves(s, os.path.join(root, f"curves-{task}.png"), title=task, ylabel=f"{metric} test {quantity}")
-    write_json(os.path.join(root, "scores.json"), out)
+            plot_curves(s, os.path.join(root, f"curves-{task}{suffix}.png"), title=task, ylabel=f"{metric} test {quantity}")
     table = scores.format_table(rows, digits=2 if quantity == "success" else 1)
-    with open(os.path.join(root, "scores.md"), "w") as f:
+    visits = goal_visits(runs, root, plot)
+    for task, algo, r in visits:
+        out[task][algo]["goal_bin_visited_per_seed"] = r["goal_bin_visited_per_seed"]
+    if visits:
+        table += "\n\n" + visits_table(visits)
+    write_json(os.path.join(root, f"scores{suffix}.json"), out)
+    with open(os.path.join(root, f"scores{suffix}.md"), "w") as f:
         f.write(table + "\n")
     return {"scores": out, "table": table}
+
+
+def goal_visits(runs: dict, root: str, plot: bool = True) -> list[tuple[str, str, dict]]:
+    """(task, algorithm, maze_heatmaps.run_pictures' answer) for each run folder that counted visits (a maze run
+    with --visit-bins); its heatmaps are drawn into root when plot."""
+    from experiments.maze_heatmaps import run_pictures
+    found = []
+    for task, algos in sorted(runs.items()):
+        for algo, d in sorted(algos.items()):
+            if os.path.exists(os.path.join(d, "visits.npy")):
+                with tempfile.TemporaryDirectory() as scratch:
+                    r = run_pictures(d, root if plot else scratch)
+                found.append((task, algo, r if plot else {**r, "pictures": {}}))
+    return found
+
+
+def visits_table(visits: list[tuple[str, str, dict]]) -> str:
+    """The Figure 4 claim as a table: how many seeds' stored steps (population or RL explorer) entered the goal's
+    bin at least once during training, with links to the heatmaps."""
+    lines = ["| task | algorithm | seeds that reached the goal in training | heatmaps |", "|---|---|---|---|"]
+    for task, algo, r in visits:
+        hit = r["goal_bin_visited_per_seed"]
+        pictures = ", ".join(f"[{who}]({os.path.basename(p)})" for who, p in r["pictures"].items())
+        lines.append(f"| {task} | {algo} | {sum(hit)} of {len(hit)} | {pictures or '-'} |")
+    return "\n".join(lines)
 
 
 def main(argv=None):

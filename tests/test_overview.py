@@ -58,3 +58,15 @@ def test_overview_cli_refuses_an_unknown_family(tmp_path, capsys):
     with pytest.raises(SystemExit):
         overview.main([str(tmp_path), "--baseline", "space=td3"])
     assert "FAMILY one of locomotion, maze, minatar, manipulation" in capsys.readouterr().err
+
+
+def test_family_scores_reads_success_rates_only_for_the_raw_success_panel(tmp_path):
+    returns = {"trap-maze": _scores(sac=100.0), "metaworld-push-back": _scores(sac=300.0)}
+    success = {"trap-maze": _scores(sac=0.0), "metaworld-push-back": _scores(sac=0.4)}
+    for name, body in (("scores.json", returns), ("scores-success.json", success)):
+        for task in body:
+            (tmp_path / task).mkdir(exist_ok=True)
+            (tmp_path / task / name).write_text(json.dumps({task: body[task]}))
+    tasks = overview.family_scores(str(tmp_path))
+    assert tasks["trap-maze"]["sac"]["final"] == 100.0               # the maze panel: returns, normalised to SAC
+    assert tasks["metaworld-push-back"]["sac"]["final"] == 0.4       # manipulation: raw success rates
