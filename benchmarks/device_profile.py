@@ -38,7 +38,7 @@ import jax
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from benchmarks.kernels import instruction_index, parse_hlo  # noqa: E402
+from benchmarks.kernels import _OP_NAME, instruction_index, parse_hlo  # noqa: E402
 from jerl import presets  # noqa: E402
 from jerl.algorithm import ERL  # noqa: E402
 from jerl.train import stack_hparams  # noqa: E402
@@ -101,8 +101,11 @@ def instruction_of(event: dict, index: dict, by_kernel: dict) -> str | None:
     return by_kernel.get(_kernel_key(event.get("name", "")))
 
 
-def summarise(events: list[dict], index: dict, gens: int) -> dict:
-    """Counts and device time by loop and part, the trips of each named loop, and the idle share of the span."""
+def summarise(events: list[dict], index: dict, gens: int, scopes: dict | None = None, top: int = 40) -> dict:
+    """Counts and device time by loop and part, the trips of each named loop, and the idle share of the span.
+    ``outside_top`` lists the ``top`` instructions outside jerl's named loops with the most device time, with
+    their ``op_name`` from ``scopes`` ({instruction: op_name}): the H100 profile of 2026-12-22 found 28-30k
+    kernels a generation there, where the CPU's HLO has about 2,400, and kept nothing to say what they were."""
     by_kernel = {_kernel_key(k): k for k in index}
     by_op, missing = {}, {}
     for e in events:
@@ -124,12 +127,16 @@ def summarise(events: list[dict], index: dict, gens: int) -> dict:
         row["device_ms"] += t / 1e6
         if loop and direct:
             trips[loop] = min(trips.get(loop, n), n)
+    outside = sorted(((op, n, t) for op, (n, t) in by_op.items() if not index[op][0] and index[op][1] != "control"),
+                     key=lambda x: -x[2])[:top]
     span = (max(e["end_ns"] for e in events) - min(e["start_ns"] for e in events)) if events else 0.0
     busy = busy_ns(events)
     out = {"gens": gens, "events": len(events), "unmapped_events": sum(missing.values()), "control_events": control,
            # what could not be placed, most frequent first (a cuBLAS kernel is named by cuBLAS, not by XLA)
            "unmapped": sorted(missing.items(), key=lambda kv: -kv[1])[:30], "span_ms": span / 1e6,
-           "busy_ms": busy / 1e6, "idle_share": (1 - busy / span) if span else None, "loops": {}}
+           "busy_ms": busy / 1e6, "idle_share": (1 - busy / span) if span else None,
+           "outside_top": [{"op": op, "kernels": n, "device_ms": t / 1e6, "op_name": (scopes or {}).get(op, "")}
+                           for op, n, t in outside], "loops": {}}
     for loop, rows in loops.items():
         kernels = sum(r["kernels"] for r in rows.values())
         ms = sum(r["device_ms"] for r in rows.values())
@@ -156,13 +163,18 @@ def profile(algo: str, env_name: str, seeds: int, gens: int, warm: int, override
     for _ in range(warm):
         s, _m = step(s)
     jax.block_until_ready(s)
-    state = [s]
+    state, seen = [s], []
 
     def one_generation():
-        state[0], _m = step(state[0])
+        state[0], m = step(state[0])
+        seen.append(m)
         return state[0]
     result = traced(step, one_generation, gens, trace_dir)
-    result.update(algo=algo, env=env_name, seeds=seeds, warm=warm, compile_s=compile_s)
+    # What the traced generations did, per seed: a generation still in the RL warm-up makes no update at all
+    # (session 23's H100 profile traced one such and could not tell).
+    did = {k: [jax.device_get(m[k]).tolist() for m in seen] for k in ("n_updates", "rollout_steps", "stored_frames")
+           if k in seen[0]}
+    result.update(algo=algo, env=env_name, seeds=seeds, warm=warm, compile_s=compile_s, traced_generations=did)
     return result
 
 
@@ -170,7 +182,10 @@ def traced(compiled, run, times: int, trace_dir: str) -> dict:
     """``summarise`` of ``times`` calls of ``run()`` (which calls ``compiled``, a ``jax.stages.Compiled``) under the
     profiler."""
     text = compiled.as_text()
-    index = instruction_index(*parse_hlo(text))
+    comps, entry = parse_hlo(text)
+    index = instruction_index(comps, entry)
+    scopes = {name: m.group(1) for instrs in comps.values() for _, _, rest, name in instrs
+              if (m := _OP_NAME.search(rest))}
     t0 = time.perf_counter()
     with jax.profiler.trace(trace_dir):
         for _ in range(times):
@@ -181,7 +196,7 @@ def traced(compiled, run, times: int, trace_dir: str) -> dict:
     if not paths:
         raise SystemExit(f"no .xplane.pb under {trace_dir}: the profiler wrote no trace")
     events, source = device_events(paths[-1], _module_name(text))
-    result = summarise(events, index, times)
+    result = summarise(events, index, times, scopes)
     result.update(source=source, wall_s_traced=wall, device=str(jax.devices()[0].device_kind), jax=jax.__version__)
     return result
 
@@ -206,6 +221,12 @@ def table(r: dict) -> list[str]:
                           for p, v in row["parts"].items() if (v["share"] or 0) >= 0.005)
         out.append(f"| {loop} | {row['iterations'] / r['gens']:.0f} per generation | "
                    f"{row['kernels_per_iteration']:.1f} | {row['device_us_per_iteration']:.1f} | {parts} |")
+    for k, per_gen in r.get("traced_generations", {}).items():
+        out.append(f"\n{k} per seed in the traced generation(s): {per_gen}")
+    if r.get("outside_top"):
+        out += ["", "| outside jerl's loops, by device time | kernels | device ms | op_name |", "|---|---|---|---|"]
+        out += [f"| {o['op']} | {o['kernels']} | {o['device_ms']:.3f} | {o['op_name'][-90:]} |"
+                for o in r["outside_top"][:12]]
     return out
 
 

@@ -380,6 +380,8 @@ def test_profile_summary_counts_trips_times_and_idle_share():
     assert abs(roll["device_us_per_iteration"] - 5.0) < 1e-9
     assert roll["parts"]["policy"]["kernels"] == 3 and abs(roll["parts"]["policy"]["share"] - 0.4) < 1e-9
     assert r["loops"]["outside"]["kernels"] == 1 and r["control_events"] == 1 and r["unmapped_events"] == 1
+    assert r["outside_top"] == [{"op": "top", "kernels": 1, "device_ms": 0.004, "op_name": ""}]
+    assert summarise(events, index, 1, {"top": "jit(step)/reset"})["outside_top"][0]["op_name"] == "jit(step)/reset"
     # The span is 12 kernels and 12 gaps (6,000 ns of gaps), then top and the unknown event: 26,000 ns in all,
     # of which 6,000 idle.
     assert r["span_ms"] == 0.026 and abs(r["idle_share"] - 6000 / 26000) < 1e-9
