@@ -5,7 +5,12 @@ loss, ``adam``, ...), and how much of the traced span the device was idle (launc
 
     python benchmarks/device_profile.py --env ant --algos td3 evorainbow --seeds 3 --warm 3 --gens 1 \
         --cfg warmup_frames=2000 learning_starts=2000 --out profile.json
+    python benchmarks/device_profile.py --env ant --algos td3 evorainbow --seeds 3 --updates 200 --out upd.json
     python benchmarks/device_profile.py --quick               # pendulum, small sizes (a CPU smoke test)
+
+``--updates N`` profiles the update loop alone instead of a generation: ``benchmarks/throughput.py``'s program (N
+updates per seed on a buffer of random rows, seeds vmapped), the same one whose updates/s that harness reports,
+so a trip's device time and kernels sit beside the rate (a trip of TD3's loop is its policy delay's 2 updates).
 
 ``benchmarks/kernels.py`` counts launches from the compiled HLO; this runs the same program (the vmapped
 generation, ``ERL.step``) under ``jax.profiler.trace`` after ``--warm`` untimed generations and reads the trace back
@@ -178,6 +183,20 @@ def profile(algo: str, env_name: str, seeds: int, gens: int, warm: int, override
     return result
 
 
+def profile_updates(algo: str, env_name: str, seeds: int, n_updates: int, overrides: dict, trace_dir: str) -> dict:
+    from benchmarks.throughput import learner_program
+    f, states, keys = learner_program(env_name, algo, seeds, n_updates, overrides, traced_count=True)
+    n = jax.numpy.int32(n_updates)
+    t0 = time.perf_counter()
+    program = f.lower(states, keys, n).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(program(states, keys, n))
+    result = traced(program, lambda: program(states, keys, n), 1, trace_dir)
+    result.update(algo=algo, env=env_name, seeds=seeds, warm=1, compile_s=compile_s, program="learner",
+                  updates=n_updates)
+    return result
+
+
 def traced(compiled, run, times: int, trace_dir: str) -> dict:
     """``summarise`` of ``times`` calls of ``run()`` (which calls ``compiled``, a ``jax.stages.Compiled``) under the
     profiler."""
@@ -202,24 +221,27 @@ def traced(compiled, run, times: int, trace_dir: str) -> dict:
 
 
 def table(r: dict) -> list[str]:
-    out = [f"{r['algo']} on {r['env']}, {r['seeds']} vmapped seeds, {r['gens']} generation(s) traced on "
+    what = (f"{r['updates']} updates per seed (the update loop alone)" if r.get("program") == "learner"
+            else f"{r['gens']} generation(s)")
+    out = [f"{r['algo']} on {r['env']}, {r['seeds']} vmapped seeds, {what} traced on "
            f"{r['device']} (jax {r['jax']}, {r['source']} events): span {r['span_ms']:.1f} ms, device busy "
            f"{r['busy_ms']:.1f} ms (idle {100 * (r['idle_share'] or 0):.0f}%), {r['events']} events "
            f"({r['control_events']} of loops and calls themselves, {r['unmapped_events']} not in the program's HLO)",
            "", "| loop | iterations | kernels per iteration | device us per iteration | by part (device time) |",
            "|---|---|---|---|---|"]
+    per = "per call" if r.get("program") == "learner" else "per generation"
     for loop, row in r["loops"].items():
         if loop != "outside" and not row["iterations"]:
             out.append(f"| {loop} | 0 (its body never ran: a generation still in warm-up? pass more --warm, or "
                        "--cfg warmup_frames=... learning_starts=...) | | | |")
             continue
         if not row["iterations"]:       # outside jerl's loops: once per generation
-            out.append(f"| {loop} (per generation) | | {row['kernels'] / r['gens']:.0f} | "
+            out.append(f"| {loop} ({per}) | | {row['kernels'] / r['gens']:.0f} | "
                        f"{1e3 * row['device_ms'] / r['gens']:.0f} | |")
             continue
         parts = ", ".join(f"{p} {100 * v['share']:.0f}% ({v['kernels'] / row['iterations']:.0f} kernels)"
                           for p, v in row["parts"].items() if (v["share"] or 0) >= 0.005)
-        out.append(f"| {loop} | {row['iterations'] / r['gens']:.0f} per generation | "
+        out.append(f"| {loop} | {row['iterations'] / r['gens']:.0f} {per} | "
                    f"{row['kernels_per_iteration']:.1f} | {row['device_us_per_iteration']:.1f} | {parts} |")
     for k, per_gen in r.get("traced_generations", {}).items():
         out.append(f"\n{k} per seed in the traced generation(s): {per_gen}")
@@ -240,6 +262,8 @@ def main():
     p.add_argument("--quick", action="store_true", help="pendulum, small networks, 1 seed: a CPU smoke test")
     p.add_argument("--cfg", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="config overrides as jerl train's --cfg takes them (warmup_frames=1000 learning_starts=1000)")
+    p.add_argument("--updates", type=int, default=0,
+                   help="profile N updates per seed of the update loop alone (throughput.py's program), not a generation")
     p.add_argument("--trace-dir", default=None, help="keep the raw trace here (default: a temporary folder)")
     p.add_argument("--command-buffers", action="store_true",
                    help="keep XLA's default command buffers (CUDA graphs), whose kernels the trace cannot place")
@@ -255,7 +279,10 @@ def main():
     results = []
     for algo in a.algos:
         with tempfile.TemporaryDirectory() as tmp:
-            r = profile(algo, a.env, a.seeds, a.gens, a.warm, overrides, a.trace_dir or tmp, tuple(a.cfg))
+            if a.updates:
+                r = profile_updates(algo, a.env, a.seeds, a.updates, overrides, a.trace_dir or tmp)
+            else:
+                r = profile(algo, a.env, a.seeds, a.gens, a.warm, overrides, a.trace_dir or tmp, tuple(a.cfg))
         r["cfg"] = list(a.cfg)
         r["xla_flags"] = os.environ.get("XLA_FLAGS", "")
         results.append(r)

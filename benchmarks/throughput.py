@@ -62,34 +62,45 @@ def env_steps(env_name, batches, steps, backend):
     return rows
 
 
-def td3_updates(env_name, algo, seeds_list, n_updates, config_overrides):
-    rows = []
+def learner_program(env_name, algo, n_seeds, n_updates, config_overrides, traced_count=False):
+    """The update loop alone, as td3_updates times it: ``(f, states, keys)`` where ``f(states, keys)`` (jitted,
+    vmapped over ``n_seeds``) runs ``n_updates`` gradient updates per seed on a buffer of random rows. With
+    ``traced_count`` the count is a traced argument instead, ``f(states, keys, n)``, as in a run (whose count is
+    the frames a generation stored), so that the loop is not a fixed-trip one: ``benchmarks/device_profile.py
+    --updates`` profiles that form, where the rates here keep the form they were first measured in."""
     config, hp = presets.make(algo, env_name, **config_overrides)
     erl = ERL(config)
+    keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
+    hps = stack_hparams([hp] * n_seeds)
+    obs_size, act_size = erl.env.spec.observation_size, erl.env.spec.action_size
+    fill = min(config.buffer_size, 100_000)
+
+    def setup(key, hp):
+        s = erl.init(key, hp)
+        k1, k2 = jax.random.split(key)
+        rows = {"obs": jax.random.normal(k1, (fill, obs_size)), "action": jnp.tanh(jax.random.normal(k2, (fill, act_size))),
+                "reward": jax.random.normal(k1, (fill,)), "next_obs": jax.random.normal(k2, (fill, obs_size)),
+                "terminated": jnp.zeros((fill,), bool)}
+        return s.replace(buffer=replay_add(replay_init(jax.tree.map(lambda x: x[0], rows), config.buffer_size),
+                                           rows, jnp.ones((fill,), bool)))
+    states = jax.jit(jax.vmap(setup))(keys, hps)
+
+    def train_n(s, key, n=n_updates):
+        heads = None
+        if erl.config.learner.use_pevfa:
+            heads = jnp.stack([erl.arch.head(s.learner.actor)] * (config.ea.pop_size + 1))
+        signals = PopulationSignals(heads=heads, ea_active=True)
+        learner, _ = erl.learner.train(s.learner, s.buffer, key, n, erl.rl_hparams(s.hp), signals)
+        return learner.critic
+    if traced_count:
+        return jax.jit(jax.vmap(train_n, in_axes=(0, 0, None))), states, keys
+    return jax.jit(jax.vmap(train_n)), states, keys
+
+
+def td3_updates(env_name, algo, seeds_list, n_updates, config_overrides):
+    rows = []
     for n_seeds in seeds_list:
-        keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
-        hps = stack_hparams([hp] * n_seeds)
-        obs_size, act_size = erl.env.spec.observation_size, erl.env.spec.action_size
-        fill = min(config.buffer_size, 100_000)
-
-        def setup(key, hp):
-            s = erl.init(key, hp)
-            k1, k2 = jax.random.split(key)
-            rows = {"obs": jax.random.normal(k1, (fill, obs_size)), "action": jnp.tanh(jax.random.normal(k2, (fill, act_size))),
-                    "reward": jax.random.normal(k1, (fill,)), "next_obs": jax.random.normal(k2, (fill, obs_size)),
-                    "terminated": jnp.zeros((fill,), bool)}
-            return s.replace(buffer=replay_add(replay_init(jax.tree.map(lambda x: x[0], rows), config.buffer_size),
-                                               rows, jnp.ones((fill,), bool)))
-        states = jax.jit(jax.vmap(setup))(keys, hps)
-
-        def train_n(s, key):
-            heads = None
-            if erl.config.learner.use_pevfa:
-                heads = jnp.stack([erl.arch.head(s.learner.actor)] * (config.ea.pop_size + 1))
-            signals = PopulationSignals(heads=heads, ea_active=True)
-            learner, _ = erl.learner.train(s.learner, s.buffer, key, n_updates, erl.rl_hparams(s.hp), signals)
-            return learner.critic
-        f = jax.jit(jax.vmap(train_n))
+        f, states, keys = learner_program(env_name, algo, n_seeds, n_updates, config_overrides)
         jax.block_until_ready(f(states, keys))
         sec = best_of(lambda: f(states, keys))
         rows.append({"algo": algo, "seeds": n_seeds, "updates_per_s_per_seed": n_updates / sec,

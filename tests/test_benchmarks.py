@@ -429,6 +429,17 @@ def test_profile_of_a_real_trace_finds_the_named_loop_and_its_trips(tmp_path):
     assert roll["iterations"] == 14 and {"policy", "env_step"} <= set(roll["parts"])
 
 
+def test_profile_of_the_update_loop_alone_counts_its_trips(tmp_path):
+    # TD3's loop makes its policy delay's 2 updates a trip, so 6 updates are 3 trips, each with the critic's and
+    # the actor's losses; the count is traced, as in a run, so the loop is found by its name.
+    from benchmarks.device_profile import profile_updates, table
+    small = dict(learner=dict(hidden=(8, 8), critic_hidden=(8, 8)), buffer_size=1_000)
+    r = profile_updates("td3", "pendulum", 1, 6, small, str(tmp_path))
+    loop = r["loops"]["learner_updates"]
+    assert loop["iterations"] == 3 and {"critic_loss", "actor_loss", "adam"} <= set(loop["parts"])
+    assert r["program"] == "learner" and any("6 updates per seed" in line for line in table(r))
+
+
 def test_peer_table_compares_cut_short_runs_at_the_frames_all_reached(tmp_path, capsys):
     from benchmarks.peer_rl import last_point_by, table
     curve = [{"frames": f, "return": r, "wall_s": 1.0} for f, r in ((0, 5.0), (100, 7.0), (200, 9.0))]
