@@ -163,7 +163,9 @@ def profile(algo: str, env_name: str, seeds: int, gens: int, warm: int, override
     erl = ERL(config)
     s = jax.jit(jax.vmap(erl.init))(jax.random.split(jax.random.PRNGKey(0), seeds), stack_hparams([hp] * seeds))
     t0 = time.perf_counter()
-    step = jax.jit(jax.vmap(erl.step)).lower(s).compile()
+    # Donated, as jerl.train's chunks are: without it each call copies the replay buffer (the CPU's profile of
+    # Ant found 200 ms of copies a generation outside the loops), which no run pays.
+    step = jax.jit(jax.vmap(erl.step), donate_argnums=0).lower(s).compile()
     compile_s = time.perf_counter() - t0
     for _ in range(warm):
         s, _m = step(s)
