@@ -115,7 +115,9 @@ def plain_loop(env_name, algo, seeds, frames, config_overrides):
     erl = ERL(config)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     states = jax.jit(jax.vmap(erl.init))(keys, stack_hparams([hp] * seeds))
-    step, compile_s = compiled(jax.jit(jax.vmap(erl.step)), states)
+    # Donated, as jerl's chunks are: otherwise each call would also copy the replay buffer, a cost of the port's
+    # carelessness rather than of the loop.
+    step, compile_s = compiled(jax.jit(jax.vmap(erl.step), donate_argnums=0), states)
     states, wall, _, gens = until_frames(step, states, frames)
     return {"algo": algo, "seeds": seeds, "generations": gens, "wall_s": wall, "compile_s": compile_s,
             "frames_per_s_total": int(np.asarray(states.frames).sum()) / wall if wall > 0 else float("nan")}
