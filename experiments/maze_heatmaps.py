@@ -35,9 +35,10 @@ def run(env_name, algo, seeds, frames, out, bins=8, **overrides):
             **run_pictures(run_dir, out)}
 
 
-def run_pictures(run_dir: str, out: str) -> dict:
+def run_pictures(run_dir: str, out: str | None) -> dict:
     """The heatmaps of one maze run folder (its visits.npy, summed over seeds) as
-    OUT/heatmap-ALGO-ENV-{population,rl}.png, and which seeds' stored steps reached the goal."""
+    OUT/heatmap-ALGO-ENV-{population,rl}.png (none when ``out`` is None), and which seeds' stored steps reached
+    the goal."""
     config, _, seeds = load_run(run_dir)
     path = os.path.join(run_dir, "visits.npy")
     if not config.visit_bins or not os.path.exists(path):
@@ -46,7 +47,7 @@ def run_pictures(run_dir: str, out: str) -> dict:
     visits = per_seed.sum(axis=0)
     env = envs.make(config.env, **config.env_kwargs)
     pictures = {}
-    for i, who in enumerate(("population", "rl")):
+    for i, who in enumerate(("population", "rl") if out is not None else ()):
         if who == "population" and not config.ea.pop_size:
             continue
         picture = os.path.join(out, f"heatmap-{config.algo}-{config.env}-{who}.png")

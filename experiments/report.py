@@ -18,7 +18,6 @@ import json
 import os
 import shlex
 import sys
-import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -78,9 +77,7 @@ def goal_visits(runs: dict, root: str, plot: bool = True) -> list[tuple[str, str
     for task, algos in sorted(runs.items()):
         for algo, d in sorted(algos.items()):
             if os.path.exists(os.path.join(d, "visits.npy")):
-                with tempfile.TemporaryDirectory() as scratch:
-                    r = run_pictures(d, root if plot else scratch)
-                found.append((task, algo, r if plot else {**r, "pictures": {}}))
+                found.append((task, algo, run_pictures(d, root if plot else None)))
     return found
 
 
