@@ -3,21 +3,26 @@
 # GPU? Every jerl program there is launch-bound (a batched MJX Ant step costs about 1.4 ms at any batch; a learner
 # update is hundreds of small kernels), so it might. Runs the harness's env-step and learner rows once per flag set
 # and prints them side by side; the JSON (with XLA_FLAGS recorded) goes to $OUT (or /tmp).
-# The flag set to use (the command buffers where they make the env step at least 10% faster and no learner row 10%
-# slower, else the default) is written to $OUT/xla-flags-best.txt, so one command can measure and then go on:
+# The flag set to use is written to $OUT/xla-flags-best.txt, so one command can measure and then go on: the set
+# whose rows are on geometric mean at least 10% faster than the default's, with no row 10% slower (else the
+# default, an empty line).
 #   tools/xla_flags_check.sh [SECONDS_PER_SET] [ALGOS...]
+#   XLA_SETS='FLAGS A|FLAGS B' tools/xla_flags_check.sh ...   other flag sets than the command buffers, each beside
+#                                                             the default (e.g. XLA's GEMM fusions for the learners)
 set -u
 per=${1:-140}; shift || true
 algos=${*:-td3 evorainbow}
 out=${OUT:-/tmp}
-sets=("" "--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL")
+sets=("")
+IFS='|' read -r -a extra <<< "${XLA_SETS:---xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL}"
+sets+=("${extra[@]}")
 for i in "${!sets[@]}"; do
   echo "== XLA_FLAGS='${sets[$i]}'"
   XLA_FLAGS="${sets[$i]}" timeout "$per" python3 benchmarks/throughput.py --env ant --batches 26 --update-seeds 3 \
     --algos $algos --no-runs --out "$out/xla-flags-$i.json" 2>&1 | grep -E "^(env|learner)"
 done
 python3 - "$out" "${#sets[@]}" <<'PY'
-import json, os, sys
+import json, math, os, sys
 out, n = sys.argv[1], int(sys.argv[2])
 rows = []
 for i in range(n):
@@ -31,11 +36,15 @@ for i in range(n):
 print("| XLA_FLAGS | device | ms per Ant step (batch 26) | updates/s per seed (3 seeds) |\n|---|---|---|---|")
 for flags, env, upd, dev in rows:
     print(f"| {flags} | {dev} | {env:.3f} | " + ", ".join(f"{k} {v:,.0f}" for k, v in upd.items()) + " |")
-best = ""
-if len(rows) == 2:
-    (_, env0, upd0, _), (flags1, env1, upd1, _) = rows
-    if env1 <= 0.9 * env0 and all(upd1.get(k, 0) >= 0.9 * v for k, v in upd0.items()):
-        best = flags1
+best, best_gain = "", 1.1
+if rows and rows[0][0] == "(default)":
+    _, env0, upd0, _ = rows[0]
+    for flags, env, upd, _ in rows[1:]:
+        # speed-ups over the default: the env step's time ratio and each learner's rate ratio
+        gains = [env0 / env] + [upd.get(k, 0.0) / v for k, v in upd0.items()]
+        gain = math.prod(gains) ** (1 / len(gains))
+        if min(gains) >= 0.9 and gain >= best_gain:
+            best, best_gain = flags, gain
 open(os.path.join(out, "xla-flags-best.txt"), "w").write(best)
 print(f"best XLA_FLAGS: '{best}'")
 PY
