@@ -35,15 +35,21 @@ def run(env_name, algo, seeds, frames, out, bins=8, **overrides):
             **run_pictures(run_dir, out)}
 
 
-def run_pictures(run_dir: str, out: str | None) -> dict:
-    """The heatmaps of one maze run folder (its visits.npy, summed over seeds) as
+def run_pictures(run_dir: str | list[str], out: str | None) -> dict:
+    """The heatmaps of one maze run folder (its visits.npy, summed over seeds), or of several folders holding
+    different seeds of one run (their counts put together in folder order), as
     OUT/heatmap-ALGO-ENV-{population,rl}.png (none when ``out`` is None), and which seeds' stored steps reached
     the goal."""
-    config, _, seeds = load_run(run_dir)
-    path = os.path.join(run_dir, "visits.npy")
-    if not config.visit_bins or not os.path.exists(path):
-        raise FileNotFoundError(f"{run_dir}: no visits.npy; the run must be made with --visit-bins N (N > 0)")
-    per_seed = np.load(path)                                                  # [seeds, 2, x, y]
+    dirs = [run_dir] if isinstance(run_dir, str) else list(run_dir)
+    config, seeds, counts = None, [], []
+    for d in dirs:
+        config, _, folder_seeds = load_run(d)
+        path = os.path.join(d, "visits.npy")
+        if not config.visit_bins or not os.path.exists(path):
+            raise FileNotFoundError(f"{d}: no visits.npy; the run must be made with --visit-bins N (N > 0)")
+        seeds += list(folder_seeds)
+        counts.append(np.load(path))
+    per_seed = np.concatenate(counts)                                         # [seeds, 2, x, y]
     visits = per_seed.sum(axis=0)
     env = envs.make(config.env, **config.env_kwargs)
     pictures = {}

@@ -4,6 +4,8 @@ and area under the curve (seed-mean curve, 95% bootstrap band), both normalised 
     python experiments/report.py experiments/results/locomotion --frames 1000000
 
 Reads every run folder under RESULTS (any depth) that holds config.json and metrics.csv; groups them by task.
+Folders of one algorithm with the same config and different seeds (a run split by ``--seeds`` over sessions or
+machines) are scored as one run; folders that differ in config or share a seed are scored apart.
 Writes RESULTS/scores.json (per task, per algorithm: final, AUC, normalised values, per-seed finals, the curve),
 RESULTS/scores.md (the table) and RESULTS/curves-TASK.png; with `--quantity success`, scores-success.json,
 scores-success.md and curves-TASK-success.png beside them, so that a maze family keeps both its returns (which
@@ -29,18 +31,28 @@ from jerl.logger import write_json  # noqa: E402
 FINAL_ONLY = ("trap-maze", "wall-task", "large-maze", "ant-maze")
 
 
-def find_runs(root: str) -> dict[str, dict[str, str]]:
-    """{task: {algorithm: run folder}}; two folders of one (task, algorithm) are kept apart by folder name."""
-    found: dict[str, dict[str, str]] = {}
+def find_runs(root: str) -> dict[str, dict[str, list[str]]]:
+    """{task: {algorithm: run folders}}. Folders of one (task, algorithm) with the same config and different seeds
+    are one run split by ``--seeds`` (over sessions or machines) and are scored together; folders that differ in
+    config (or share a seed) are kept apart, the later ones named by folder."""
+    found: dict[str, dict[str, list[str]]] = {}
+    what: dict[tuple[str, str], tuple[dict, set]] = {}         # (task, name): (config, seeds so far)
     for d, _, files in sorted(os.walk(root)):
         if "config.json" in files and "metrics.csv" in files:
             with open(os.path.join(d, "config.json")) as f:
-                cfg = json.load(f)["config"]
+                saved = json.load(f)
+            cfg, seeds = saved["config"], set(saved.get("seeds", []))
             name = cfg["algo"]
             task = found.setdefault(cfg["env"], {})
             if name in task:
+                same_cfg, taken = what[(cfg["env"], name)]
+                if same_cfg == cfg and seeds and not seeds & taken:
+                    task[name].append(d)
+                    taken |= seeds
+                    continue
                 name = f"{name} ({os.path.basename(d)})"
-            task[name] = d
+            task[name] = [d]
+            what[(cfg["env"], name)] = (cfg, set(seeds))
     return found
 
 
@@ -75,9 +87,9 @@ def goal_visits(runs: dict, root: str, plot: bool = True) -> list[tuple[str, str
     from experiments.maze_heatmaps import run_pictures
     found = []
     for task, algos in sorted(runs.items()):
-        for algo, d in sorted(algos.items()):
-            if os.path.exists(os.path.join(d, "visits.npy")):
-                found.append((task, algo, run_pictures(d, root if plot else None)))
+        for algo, dirs in sorted(algos.items()):
+            if all(os.path.exists(os.path.join(d, "visits.npy")) for d in dirs):
+                found.append((task, algo, run_pictures(dirs, root if plot else None)))
     return found
 
 

@@ -36,6 +36,21 @@ def read_metrics(path: str) -> dict[int, dict[str, np.ndarray]]:
     return {seed: {k: np.asarray(v) for k, v in cols.items()} for seed, cols in runs.items()}
 
 
+def read_runs(paths: str | Iterable[str]) -> dict[int, dict[str, np.ndarray]]:
+    """``read_metrics`` of one run folder, or of several folders that hold different seeds of one run (a run split
+    over machines or sessions by ``--seeds``) merged into one ``{seed: columns}``; a seed found twice is an error."""
+    paths = [paths] if isinstance(paths, str) else list(paths)
+    merged: dict[int, dict[str, np.ndarray]] = {}
+    where: dict[int, str] = {}
+    for p in paths:
+        for seed, cols in read_metrics(p).items():
+            if seed in merged:
+                raise ValueError(f"seed {seed} is in both {where[seed]} and {p}: folders merged as one run must hold "
+                                 "different seeds")
+            merged[seed], where[seed] = cols, p
+    return merged
+
+
 def _number(v: str):
     if v in ("True", "False"):
         return float(v == "True")
@@ -123,21 +138,22 @@ def frame_grid(max_frames: float, points: int = 101) -> np.ndarray:
     return np.linspace(0.0, float(max_frames), points)
 
 
-def summarise(run_dirs: dict[str, str], frames: float, metric: str = "best", use_auc: bool = True,
+def summarise(run_dirs: dict[str, str | list[str]], frames: float, metric: str = "best", use_auc: bool = True,
               points: int = 101, quantity: str = "return") -> dict:
-    """Per algorithm (``{name: run folder}``, one task): final and AUC of the seed-mean curve, both raw and
+    """Per algorithm (``{name: run folder or folders}``, one task; several folders are one run's seeds): final and AUC of the seed-mean curve, both raw and
     normalised by the best algorithm, plus the per-seed finals. ``use_auc`` False ranks by the final value
     (the paper does so on mazes), which then fills ``score``."""
     grid = frame_grid(frames, points)
     out, finals, aucs = {}, {}, {}
     for name, d in run_dirs.items():
-        c = curves(read_metrics(d), grid, metric, quantity)
+        runs = read_runs(d)
+        c = curves(runs, grid, metric, quantity)
         mean, lo, hi = confidence_band(c)
         final, auc = final_and_auc(mean, grid)
         finals[name], aucs[name] = final, auc
         # The 95% interval of the final over seeds: the bootstrap band of the seed mean at the last grid point.
         out[name] = {"final": final, "final_ci": [float(lo[-1]), float(hi[-1])], "auc": auc, "seeds": c.shape[0],
-                     "frames_reached": min(float(np.max(r["frames"])) for r in read_metrics(d).values()),
+                     "frames_reached": min(float(np.max(r["frames"])) for r in runs.values()),
                      "final_per_seed": [final_and_auc(row, grid)[0] for row in c],
                      "curve": {"frames": grid.tolist(), "mean": mean.tolist(), "lo": lo.tolist(),
                                "hi": hi.tolist()}}

@@ -55,3 +55,39 @@ def test_report_counts_the_seeds_that_reached_the_goal_and_draws_their_heatmaps(
     np.save(run / "visits.npy", v)
     r = report.report(str(results), frames=1_000_000, quantity="success", plot=False)
     assert "| trap-maze | evorainbow-exp | 0 of 5 | - |" in r["table"]
+
+
+def _split_by_seed(run, out, seeds):
+    """A copy of run folder ``run`` in ``out`` holding only ``seeds`` (as `jerl train --seeds ...` would write)."""
+    out.mkdir()
+    saved = json.loads((run / "config.json").read_text())
+    keep = [saved["seeds"].index(s) for s in seeds]
+    saved["seeds"] = list(seeds)
+    saved["hparams"] = [saved["hparams"][i] for i in keep]
+    (out / "config.json").write_text(json.dumps(saved))
+    lines = (run / "metrics.csv").read_text().splitlines()
+    col = lines[0].split(",").index("seed")
+    (out / "metrics.csv").write_text("\n".join([lines[0]] + [ln for ln in lines[1:] if int(ln.split(",")[col]) in seeds])
+                                     + "\n")
+    np.save(out / "visits.npy", np.load(run / "visits.npy")[keep])
+
+
+def test_a_run_split_by_seeds_over_folders_is_scored_as_one(results, tmp_path):
+    whole = report.report(str(results), frames=1_000_000, quantity="success", plot=False)
+    split = tmp_path / "split"
+    shutil.copytree(results, split)
+    td3 = split / "td3-trap-maze"
+    _split_by_seed(td3, split / "td3-trap-maze-a", [0, 1, 2])
+    _split_by_seed(td3, split / "td3-trap-maze-b", [3, 4])
+    shutil.rmtree(td3)
+    merged = report.report(str(split), frames=1_000_000, quantity="success", plot=False)
+    assert set(merged["scores"]["trap-maze"]) == set(whole["scores"]["trap-maze"])
+    a, b = whole["scores"]["trap-maze"]["td3"], merged["scores"]["trap-maze"]["td3"]
+    for key in ("final", "final_ci", "auc", "seeds", "final_per_seed", "goal_bin_visited_per_seed"):
+        assert a[key] == b[key], key
+    assert "| trap-maze | td3 | 0 of 5 |" in merged["table"]
+
+    # Folders that share a seed are not one run: the second is scored apart, named by its folder.
+    _split_by_seed(split / "td3-trap-maze-a", split / "td3-trap-maze-c", [2])
+    apart = report.report(str(split), frames=1_000_000, plot=False)["scores"]["trap-maze"]
+    assert apart["td3"]["seeds"] == 5 and apart["td3 (td3-trap-maze-c)"]["seeds"] == 1
