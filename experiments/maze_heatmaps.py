@@ -37,7 +37,7 @@ def run(env_name, algo, seeds, frames, out, bins=8, **overrides):
 
 def run_pictures(run_dir: str | list[str], out: str | None) -> dict:
     """The heatmaps of one maze run folder (its visits.npy, summed over seeds), or of several folders holding
-    different seeds of one run (their counts put together in folder order), as
+    different seeds of one run (their counts put together in seed order), as
     OUT/heatmap-ALGO-ENV-{population,rl}.png (none when ``out`` is None), and which seeds' stored steps reached
     the goal."""
     dirs = [run_dir] if isinstance(run_dir, str) else list(run_dir)
@@ -49,7 +49,9 @@ def run_pictures(run_dir: str | list[str], out: str | None) -> dict:
             raise FileNotFoundError(f"{d}: no visits.npy; the run must be made with --visit-bins N (N > 0)")
         seeds += list(folder_seeds)
         counts.append(np.load(path))
-    per_seed = np.concatenate(counts)                                         # [seeds, 2, x, y]
+    # [seeds, 2, x, y] in seed order, as the scores' per-seed lists are
+    per_seed = np.concatenate(counts)[np.argsort(seeds, kind="stable")]
+    seeds = sorted(seeds)
     visits = per_seed.sum(axis=0)
     env = envs.make(config.env, **config.env_kwargs)
     pictures = {}

@@ -36,23 +36,25 @@ def find_runs(root: str) -> dict[str, dict[str, list[str]]]:
     are one run split by ``--seeds`` (over sessions or machines) and are scored together; folders that differ in
     config (or share a seed) are kept apart, the later ones named by folder."""
     found: dict[str, dict[str, list[str]]] = {}
-    what: dict[tuple[str, str], tuple[dict, set]] = {}         # (task, name): (config, seeds so far)
+    groups: dict[str, list[tuple[str, str, set]]] = {}     # task: [(name, what the run computes, its seeds)]
     for d, _, files in sorted(os.walk(root)):
         if "config.json" in files and "metrics.csv" in files:
             with open(os.path.join(d, "config.json")) as f:
                 saved = json.load(f)
-            cfg, seeds = saved["config"], set(saved.get("seeds", []))
-            name = cfg["algo"]
+            cfg, seeds, hps = saved["config"], set(saved.get("seeds") or []), saved.get("hparams") or []
+            # Only a folder whose seeds all ran one setting (not a sweep) and that says which seeds it holds can
+            # be part of a run split by seeds.
+            key = json.dumps([cfg, hps[0]], sort_keys=True) if seeds and hps and all(h == hps[0] for h in hps) else None
             task = found.setdefault(cfg["env"], {})
-            if name in task:
-                same_cfg, taken = what[(cfg["env"], name)]
-                if same_cfg == cfg and seeds and not seeds & taken:
-                    task[name].append(d)
-                    taken |= seeds
-                    continue
-                name = f"{name} ({os.path.basename(d)})"
+            group = next((g for g in groups.get(cfg["env"], []) if key is not None and g[0].split(" (")[0] ==
+                          cfg["algo"] and g[1] == key and not g[2] & seeds), None)
+            if group is not None:
+                task[group[0]].append(d)
+                group[2].update(seeds)
+                continue
+            name = cfg["algo"] if cfg["algo"] not in task else f"{cfg['algo']} ({os.path.basename(d)})"
             task[name] = [d]
-            what[(cfg["env"], name)] = (cfg, set(seeds))
+            groups.setdefault(cfg["env"], []).append((name, key, set(seeds)))
     return found
 
 

@@ -76,18 +76,31 @@ def test_a_run_split_by_seeds_over_folders_is_scored_as_one(results, tmp_path):
     whole = report.report(str(results), frames=1_000_000, quantity="success", plot=False)
     split = tmp_path / "split"
     shutil.copytree(results, split)
-    td3 = split / "td3-trap-maze"
-    _split_by_seed(td3, split / "td3-trap-maze-a", [0, 1, 2])
-    _split_by_seed(td3, split / "td3-trap-maze-b", [3, 4])
-    shutil.rmtree(td3)
+    run = split / "evorainbow-exp-trap-maze"
+    # The folder with the later seeds comes first: scores and goal counts still line up seed by seed.
+    _split_by_seed(run, split / "evorainbow-exp-b", [0, 1, 2])
+    _split_by_seed(run, split / "evorainbow-exp-a", [3, 4])
+    shutil.rmtree(run)
     merged = report.report(str(split), frames=1_000_000, quantity="success", plot=False)
     assert set(merged["scores"]["trap-maze"]) == set(whole["scores"]["trap-maze"])
-    a, b = whole["scores"]["trap-maze"]["td3"], merged["scores"]["trap-maze"]["td3"]
+    a, b = whole["scores"]["trap-maze"]["evorainbow-exp"], merged["scores"]["trap-maze"]["evorainbow-exp"]
     for key in ("final", "final_ci", "auc", "seeds", "final_per_seed", "goal_bin_visited_per_seed"):
         assert a[key] == b[key], key
-    assert "| trap-maze | td3 | 0 of 5 |" in merged["table"]
+    assert a["goal_bin_visited_per_seed"] == [True, False, False, False, True]     # seeds 0 and 4
+    assert "| trap-maze | evorainbow-exp | 2 of 5 |" in merged["table"]
 
-    # Folders that share a seed are not one run: the second is scored apart, named by its folder.
-    _split_by_seed(split / "td3-trap-maze-a", split / "td3-trap-maze-c", [2])
+    # Folders that share a seed are not one run: the later is scored apart, named by its folder; so is one whose
+    # hyperparameters differ.
+    _split_by_seed(split / "evorainbow-exp-b", split / "evorainbow-exp-c", [2])
+    d = split / "evorainbow-exp-d"
+    _split_by_seed(split / "evorainbow-exp-b", d, [2])
+    saved = json.loads((d / "config.json").read_text())
+    saved["seeds"], saved["hparams"][0]["tau_ea"] = [7], 0.01         # a new seed, another tau
+    (d / "config.json").write_text(json.dumps(saved))
+    lines = (d / "metrics.csv").read_text().splitlines()
+    col = lines[0].split(",").index("seed")
+    rows = [ln.split(",") for ln in lines[1:]]
+    (d / "metrics.csv").write_text("\n".join([lines[0]] + [",".join(r[:col] + ["7"] + r[col + 1:]) for r in rows]) + "\n")
     apart = report.report(str(split), frames=1_000_000, plot=False)["scores"]["trap-maze"]
-    assert apart["td3"]["seeds"] == 5 and apart["td3 (td3-trap-maze-c)"]["seeds"] == 1
+    assert apart["evorainbow-exp"]["seeds"] == 5 and apart["evorainbow-exp (evorainbow-exp-c)"]["seeds"] == 1
+    assert "evorainbow-exp (evorainbow-exp-d)" in apart

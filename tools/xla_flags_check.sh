@@ -7,8 +7,8 @@
 # whose rows are on geometric mean at least 10% faster than the default's, with no row 10% slower (else the
 # default, an empty line).
 #   tools/xla_flags_check.sh [SECONDS_PER_SET] [ALGOS...]
-#   XLA_SETS='FLAGS A|FLAGS B' tools/xla_flags_check.sh ...   other flag sets than the command buffers, each beside
-#                                                             the default (e.g. XLA's GEMM fusions for the learners)
+#   XLA_SETS='FLAGS A|FLAGS B' tools/xla_flags_check.sh ...   these flag sets instead of the command buffers, each
+#                                                             beside the default (e.g. XLA's GEMM fusions)
 set -u
 per=${1:-140}; shift || true
 algos=${*:-td3 evorainbow}
@@ -18,6 +18,7 @@ IFS='|' read -r -a extra <<< "${XLA_SETS:---xla_gpu_enable_command_buffer=FUSION
 sets+=("${extra[@]}")
 for i in "${!sets[@]}"; do
   echo "== XLA_FLAGS='${sets[$i]}'"
+  rm -f "$out/xla-flags-$i.json"        # a set that fails or times out must not be scored from an earlier call
   XLA_FLAGS="${sets[$i]}" timeout "$per" python3 benchmarks/throughput.py --env ant --batches 26 --update-seeds 3 \
     --algos $algos --no-runs --out "$out/xla-flags-$i.json" 2>&1 | grep -E "^(env|learner)"
 done
