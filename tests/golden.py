@@ -61,26 +61,50 @@ def run_case(name: str) -> dict:
     return {"metrics": metrics, "state": state}
 
 
+def cpu_key() -> str:
+    """``vendor-family-model`` of this machine's CPU (from /proc/cpuinfo; "" where unknown). The pins hold to 1e-6
+    only on one kind of CPU: another one's vector units round differently, and a few generations amplify that
+    (2026-12-23: an Intel family 6 model 106 moved the losses of 9 cases by up to 5% from the file of 2026-12-18)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            info = dict(line.split(":", 1) for line in f.read().split("\n\n")[0].splitlines() if ":" in line)
+        info = {k.strip(): v.strip() for k, v in info.items()}
+        return f"{info['vendor_id']}-{info['cpu family']}-{info['model']}"
+    except (OSError, KeyError):
+        return ""
+
+
+def this_cpu_path() -> str:
+    """Where this CPU kind's own pins go (``--write --this-cpu``), beside the default file."""
+    return PATH.replace(".json", f"-{cpu_key()}.json")
+
+
 def load() -> dict:
-    with open(PATH) as f:
+    """This CPU kind's pins where they exist (``golden-metrics-<cpu>.json``), else the default file."""
+    path = this_cpu_path() if cpu_key() and os.path.exists(this_cpu_path()) else PATH
+    with open(path) as f:
         return json.load(f)
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--write", action="store_true")
+    p.add_argument("--this-cpu", action="store_true", help="with --write: pin for this CPU kind only "
+                   "(golden-metrics-<vendor>-<family>-<model>.json, which load() prefers on that kind)")
+    p.add_argument("--out", default=None, help="with --write: another file to write")
     p.add_argument("cases", nargs="*", default=list(CASES))
     a = p.parse_args()
-    out = {"jax": jax.__version__, "device": jax.devices()[0].device_kind, "generations": GENERATIONS,
-           "cases": {}}
+    out = {"jax": jax.__version__, "device": jax.devices()[0].device_kind, "cpu": cpu_key(),
+           "generations": GENERATIONS, "cases": {}}
     for name in a.cases:
         out["cases"][name] = run_case(name)
         print(name, "done", flush=True)
     if a.write:
-        os.makedirs(os.path.dirname(PATH), exist_ok=True)
-        with open(PATH, "w") as f:
+        path = a.out or (this_cpu_path() if a.this_cpu else PATH)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path, "w") as f:
             json.dump(out, f, indent=1, sort_keys=True)
-        print(f"wrote {PATH}")
+        print(f"wrote {path}")
     else:
         pinned = load()["cases"]
         for name, got in out["cases"].items():

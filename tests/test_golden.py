@@ -1,9 +1,12 @@
 """A refactor of the generation step changes no number: every preset's first generations on a tiny task match the
 metrics pinned in tests/data/golden-metrics.json (made by ``python tests/golden.py --write``; see its docstring).
 
-Integers and flags must match exactly. Floats must match to 1e-6 (relative): on the machine that pinned them (x86-64,
-jax 0.10.2 CPU) they match bit for bit, and the tolerance only leaves room for another CPU's vector units; a
-changed computation (another order of updates, another random draw, a dropped term) moves them far more.
+Integers and flags must match exactly. Floats must match to 1e-6 (relative): on the kind of CPU that pinned them (x86-64,
+jax 0.10.2) they match bit for bit; a changed computation (another order of updates, another random draw, a dropped
+term) moves them far more. Another kind of CPU rounds differently in its vector units, and a few generations amplify
+that past 1e-6, so each CPU kind that runs the suite has its own pins where one was made
+(``tests/data/golden-metrics-<vendor>-<family>-<model>.json``, ``python tests/golden.py --write --this-cpu``), and
+``golden.load()`` falls back to ``golden-metrics.json`` (pinned 2026-12-18, CPU kind not recorded) elsewhere.
 """
 from __future__ import annotations
 
