@@ -46,8 +46,9 @@ def find_runs(root: str) -> dict[str, dict[str, list[str]]]:
             # be part of a run split by seeds.
             key = json.dumps([cfg, hps[0]], sort_keys=True) if seeds and hps and all(h == hps[0] for h in hps) else None
             task = found.setdefault(cfg["env"], {})
-            group = next((g for g in groups.get(cfg["env"], []) if key is not None and g[0].split(" (")[0] ==
-                          cfg["algo"] and g[1] == key and not g[2] & seeds), None)
+            # The key holds the config, so a group with this key is of this algorithm.
+            group = next((g for g in groups.get(cfg["env"], []) if key is not None and g[1] == key
+                          and not g[2] & seeds), None)
             if group is not None:
                 task[group[0]].append(d)
                 group[2].update(seeds)

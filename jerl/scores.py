@@ -140,8 +140,8 @@ def frame_grid(max_frames: float, points: int = 101) -> np.ndarray:
 
 def summarise(run_dirs: dict[str, str | list[str]], frames: float, metric: str = "best", use_auc: bool = True,
               points: int = 101, quantity: str = "return") -> dict:
-    """Per algorithm (``{name: run folder or folders}``, one task; several folders are one run's seeds): final and AUC of the seed-mean curve, both raw and
-    normalised by the best algorithm, plus the per-seed finals. ``use_auc`` False ranks by the final value
+    """Per algorithm (``{name: run folder or folders}``, one task; several folders are one run's seeds): final and
+    AUC of the seed-mean curve, both raw and normalised by the best algorithm, plus the per-seed finals. ``use_auc`` False ranks by the final value
     (the paper does so on mazes), which then fills ``score``."""
     grid = frame_grid(frames, points)
     out, finals, aucs = {}, {}, {}
