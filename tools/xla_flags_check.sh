@@ -9,6 +9,8 @@
 #   tools/xla_flags_check.sh [SECONDS_PER_SET] [ALGOS...]
 #   XLA_SETS='FLAGS A|FLAGS B' tools/xla_flags_check.sh ...   these flag sets instead of the command buffers, each
 #                                                             beside the default (e.g. XLA's GEMM fusions)
+# A set this jaxlib does not accept is skipped (a few seconds), and a run that fails or times out prints its
+# log's end ($OUT/xla-flags-N.log keeps it all).
 set -u
 per=${1:-140}; shift || true
 algos=${*:-td3 evorainbow}
@@ -19,8 +21,16 @@ sets+=("${extra[@]}")
 for i in "${!sets[@]}"; do
   echo "== XLA_FLAGS='${sets[$i]}'"
   rm -f "$out/xla-flags-$i.json"        # a set that fails or times out must not be scored from an earlier call
+  # XLA aborts the process on a flag its build does not know, so a misspelt set costs seconds here, not its slot
+  if ! err=$(XLA_FLAGS="${sets[$i]}" timeout 120 python3 -c \
+      "import jax, jax.numpy as jnp; jax.jit(lambda x: x @ x)(jnp.ones((8, 8))).block_until_ready()" 2>&1); then
+    echo "skipped: this jaxlib refuses it:"; echo "$err" | grep -vE "^\s*$" | tail -3; continue
+  fi
   XLA_FLAGS="${sets[$i]}" timeout "$per" python3 benchmarks/throughput.py --env ant --batches 26 --update-seeds 3 \
-    --algos $algos --no-runs --out "$out/xla-flags-$i.json" 2>&1 | grep -E "^(env|learner)"
+    --algos $algos --no-runs --out "$out/xla-flags-$i.json" > "$out/xla-flags-$i.log" 2>&1
+  rc=$?
+  grep -E "^(env|learner)" "$out/xla-flags-$i.log"
+  [ $rc -eq 0 ] || { echo "exit $rc$([ $rc -eq 124 ] && echo ": over ${per} s"); the log's end:"; tail -3 "$out/xla-flags-$i.log"; }
 done
 python3 - "$out" "${#sets[@]}" <<'PY'
 import json, math, os, sys
