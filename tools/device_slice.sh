@@ -4,6 +4,9 @@
 #   tools/device_slice.sh BUDGET_S QUEUE_FILE [JOBS]
 #   RUNS=DIR (default runs): the run folders, kept between slices (on shared storage, or a checkout that stays)
 #   PACK_DIR=DIR (default $OUT if set, else none): where runs.tgz (every run folder without checkpoints) goes
+#   FRESH_MIN_S=S (default 60): start a new run only with at least S seconds left. A lent machine's checkpoints
+#     stay on it, so a run cut off by the end of a session starts again next time: with S about one run's wall
+#     time, the slice ends instead and leaves the rest of the device time to shorter work
 # QUEUE_FILE: one run per line, "NAME jerl-train-flags..." (e.g. "td3-ant --env ant --algo td3 --seeds 0 1 2").
 # Each slice works down the queue: a run with RUNS/NAME/final.json is done; one with RUNS/NAME/config.json is
 # resumed; otherwise started. Each gets the time left (minus a margin for packing) as --max-wall-s, so it pauses
@@ -34,7 +37,9 @@ one() {  # NAME FLAGS...: start, resume or skip one run
   local left=$(( budget - ($(date +%s) - start) - margin ))
   [ $left -lt 60 ] && { echo "== $name: no time left in this slice"; return; }
   local args
-  if [ -f $runs/$name/config.json ]; then args="--resume $runs/$name"; else args="$* --out $runs/$name"; fi
+  if [ -f $runs/$name/config.json ]; then args="--resume $runs/$name"
+  elif [ $left -lt ${FRESH_MIN_S:-60} ]; then echo "== $name: not started, ${left} s left < FRESH_MIN_S"; return
+  else args="$* --out $runs/$name"; fi
   echo "== $name: jerl train $args --max-wall-s $left"
   python3 -m jerl.cli train $args --no-progress --max-wall-s $left 2>&1 \
     | grep --line-buffered -vE "warn|Brax System|Failed to import|slow_operation|Constant folding|^$" \
