@@ -20,11 +20,16 @@ IFS='|' read -r -a extra <<< "${XLA_SETS:---xla_gpu_enable_command_buffer=FUSION
 sets+=("${extra[@]}")
 for i in "${!sets[@]}"; do
   echo "== XLA_FLAGS='${sets[$i]}'"
-  rm -f "$out/xla-flags-$i.json"        # a set that fails or times out must not be scored from an earlier call
+  # a set that fails or times out must not be scored, or read, from an earlier call's files
+  rm -f "$out/xla-flags-$i.json" "$out/xla-flags-$i.log"
   # XLA aborts the process on a flag its build does not know, so a misspelt set costs seconds here, not its slot
-  if ! err=$(XLA_FLAGS="${sets[$i]}" timeout 120 python3 -c \
-      "import jax, jax.numpy as jnp; jax.jit(lambda x: x @ x)(jnp.ones((8, 8))).block_until_ready()" 2>&1); then
-    echo "skipped: this jaxlib refuses it:"; echo "$err" | grep -vE "^\s*$" | tail -3; continue
+  err=$(XLA_FLAGS="${sets[$i]}" timeout 120 python3 -c \
+    "import jax, jax.numpy as jnp; jax.jit(lambda x: x @ x)(jnp.ones((8, 8))).block_until_ready()" 2>&1)
+  rc=$?
+  if [ $rc -ne 0 ]; then
+    if echo "$err" | grep -q "Unknown flag"; then echo "skipped: this jaxlib does not know a flag of the set:"
+    else echo "skipped: a tiny program under these flags failed (exit $rc):"; fi
+    echo "$err" | grep -vE "^\s*$" | tail -3; continue
   fi
   XLA_FLAGS="${sets[$i]}" timeout "$per" python3 benchmarks/throughput.py --env ant --batches 26 --update-seeds 3 \
     --algos $algos --no-runs --out "$out/xla-flags-$i.json" > "$out/xla-flags-$i.log" 2>&1
