@@ -12,11 +12,16 @@ released, so jerl's is D4RL's U-maze, mirrored so the goal is upper right, with 
 
 Reward: minus the Euclidean distance from the torso to the goal, every step (deceptive: it pulls the ant into
 the wall below the goal). Observation: the full qpos (torso x, y included, unlike the locomotion Ant) and qvel:
-15 + 14 = 29 numbers. An episode terminates when the torso comes within ``goal_radius`` of the goal (so that
-reaching it stops the cost) or when the torso height leaves ``healthy_z_range``; the locomotion Ant's range
-(0.2, 1.0) is relaxed to (0.2, 2.0) here, since climbing a wall is not a fall. ``info["reached"]`` flags the
-goal; the paper counts a run successful when its score reaches -20000 on its own layout and horizon, which
-jerl cannot reproduce, so use ``reached`` (or ``success_return`` on ``info``-less analyses) and say which.
+15 + 14 = 29 numbers. An episode terminates when the torso comes within ``goal_radius`` of the goal, so that
+reaching it stops the cost. A fall does not end it (D4RL's maze environments never end an episode early):
+with a cost every step, an episode that a fall ends costs less than one that goes on, so learners learn to
+fall. With a fall test on the torso's height (outside (0.2, 2.0): the locomotion Ant's (0.2, 1.0) relaxed for
+climbing walls), 5 of 16 fixed bang-bang action vectors ended their episodes within 18-53 steps, at about -140 to
+-420, where standing at the start costs about -8000; in a 12k-frame CPU run with that test, TD3's greedy return
+went from -7908 to -306 in its first 400 updates. ``healthy_z_range=(low,
+high)`` turns the test back on. ``info["reached"]`` flags the goal; the paper counts a run successful when its
+score reaches -20000 on its own layout and horizon, which jerl cannot reproduce, so use ``reached`` (or
+``success_return`` on ``info``-less analyses) and say which.
 
 Walls are MuJoCo boxes on their own collision bit: walls have ``contype=0, conaffinity=2``, the torso
 ``contype=2`` and the feet ``contype=3`` (their floor bit 1 plus the wall bit), so only the torso and the four
@@ -84,7 +89,7 @@ class AntMaze(Env):
     """``inner`` is the ``mjx.Data``."""
 
     def __init__(self, layout: str = ANT_UMAZE, episode_length: int = 1000, backend: str = "mjx",
-                 goal_radius: float = 1.0, healthy_z_range=(0.2, 2.0), reset_noise_scale: float = 0.1,
+                 goal_radius: float = 1.0, healthy_z_range=None, reset_noise_scale: float = 0.1,
                  cell: float = CELL):
         import mujoco
         from mujoco import mjx
@@ -96,10 +101,16 @@ class AntMaze(Env):
             raise ValueError("layout needs a start 'S' and a goal 'G' cell")
         if not (goal_radius > 0):
             raise ValueError(f"goal_radius must be > 0, got {goal_radius!r}")
-        lo, hi = (float(v) for v in healthy_z_range)
-        if not 0 <= lo < hi:
-            raise ValueError(f"healthy_z_range must be (low, high) with 0 <= low < high, got {healthy_z_range!r}")
-        self.cell, self.goal_radius, self.healthy_z_range = float(cell), float(goal_radius), (lo, hi)
+        if healthy_z_range is not None:
+            try:
+                lo, hi = (float(v) for v in healthy_z_range)
+            except (TypeError, ValueError):
+                lo = hi = float("nan")
+            if not 0 <= lo < hi:
+                raise ValueError("healthy_z_range must be None (a fall does not end the episode) or (low, high) "
+                                 f"with 0 <= low < high, got {healthy_z_range!r}")
+            healthy_z_range = (lo, hi)
+        self.cell, self.goal_radius, self.healthy_z_range = float(cell), float(goal_radius), healthy_z_range
         self.reset_noise_scale = float(reset_noise_scale)
         (rs, cs), (rg, cg) = self.layout.start_cell, self.layout.goal_cell
         self.to_xy = lambda r, c: ((c - cs) * self.cell, (rs - r) * self.cell)   # the start cell is the origin
@@ -176,9 +187,10 @@ class AntMaze(Env):
         d = jax.lax.scan(lambda d, _: (self._mjx.step(self.model, d), None), d.replace(ctrl=action), None,
                          FRAME_SKIP)[0]
         info = self._info(d)
-        z = d.qpos[2]
-        fell = (z < self.healthy_z_range[0]) | (z > self.healthy_z_range[1])
-        terminated = fell | (info["reached"] > 0)
+        terminated = info["reached"] > 0
+        if self.healthy_z_range is not None:
+            z = d.qpos[2]
+            terminated = terminated | (z < self.healthy_z_range[0]) | (z > self.healthy_z_range[1])
         return d, self._obs(d), -info["distance"], terminated, info
 
 

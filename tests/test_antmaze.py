@@ -1,5 +1,6 @@
 """Ant Maze on MJX: merged wall boxes, collision bits, walls that stop the torso (and nothing without them),
-reward = -distance, the goal terminating the episode, reset/step under jit and vmap."""
+reward = -distance, the goal terminating the episode and a fall not (unless asked), reset/step under jit and
+vmap."""
 import xml.etree.ElementTree as ET
 
 import jax
@@ -92,3 +93,20 @@ def test_without_the_wall_the_same_throw_goes_through():
     s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 1))
     _, ys = fly(env, s, 1.3, 12.0, 12)
     assert ys.max() > 2.1
+
+
+def test_a_fall_does_not_end_the_episode_unless_a_healthy_range_is_asked_for(maze):
+    """With a cost every step, an episode that a fall ends costs less than one that goes on: a fall test would
+    teach learners to fall (see envs/antmaze.py)."""
+    s = jax.vmap(maze.reset)(jax.random.split(jax.random.PRNGKey(1), 2))
+    d = s.inner
+    # thrown 3 m up: one step (0.05 s) of free fall leaves it above 2.0, outside any healthy range asked for
+    thrown = s.replace(inner=d.replace(qpos=d.qpos.at[:, 2].set(3.0)))
+    out = jax.jit(jax.vmap(maze.step))(thrown, jnp.zeros((2, 8)))
+    assert not np.asarray(out.terminated).any()
+    assert (np.asarray(out.obs[:, 2]) > 2.0).all()
+    strict = envs.make("ant-maze", healthy_z_range=(0.2, 2.0))
+    out = jax.jit(jax.vmap(strict.step))(thrown, jnp.zeros((2, 8)))
+    assert np.asarray(out.terminated).all() and not np.asarray(out.truncated).any()
+    with pytest.raises(ValueError, match="healthy_z_range"):
+        envs.make("ant-maze", healthy_z_range=(1.0, 0.5))

@@ -489,3 +489,18 @@ def test_peer_table_compares_cut_short_runs_at_the_frames_all_reached(tmp_path, 
     out = capsys.readouterr().out
     assert "last point by 200 frames (all reached)" in out
     assert "| jerl-sac-8 (window 50) | cpu | 300 of 300 | 11.0 +- 0.0 | 7.0 | 7.0 (at 100) | 2 |" in out, out
+
+
+def test_device_slice_starts_no_new_run_with_less_time_left_than_fresh_min_s(tmp_path):
+    queue = tmp_path / "q.txt"
+    queue.write_text("late --env point --algo td3 --frames 600 --seeds 0\n")
+    script = os.path.join(ROOT, "tools", "device_slice.sh")
+    env = dict(os.environ, RUNS=str(tmp_path / "runs"), FRESH_MIN_S="100000")
+    env.pop("OUT", None)
+    done = subprocess.run(["bash", script, "300", str(queue)], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "== late: not started" in done.stdout
+    assert not (tmp_path / "runs" / "late").exists()
+    env["FRESH_MIN_S"] = "ten"
+    bad = subprocess.run(["bash", script, "300", str(queue)], env=env, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "FRESH_MIN_S" in bad.stdout and "'ten'" in bad.stdout

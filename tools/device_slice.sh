@@ -55,4 +55,4 @@ while read -r name flags; do
 done < "$queue"
 while [ "$(running)" -gt 0 ]; do sleep 2; done
 pkill -P $packer 2>/dev/null; kill $packer 2>/dev/null
-pack && [ -n "$pack_dir" ] && echo "packed $(du -h $pack_dir/runs.tgz | cut -f1)"
+if pack && [ -n "$pack_dir" ]; then echo "packed $(du -h $pack_dir/runs.tgz | cut -f1)"; fi
