@@ -13,15 +13,20 @@ released, so jerl's is D4RL's U-maze, mirrored so the goal is upper right, with 
 Reward: minus the Euclidean distance from the torso to the goal, every step (deceptive: it pulls the ant into
 the wall below the goal). Observation: the full qpos (torso x, y included, unlike the locomotion Ant) and qvel:
 15 + 14 = 29 numbers. An episode terminates when the torso comes within ``goal_radius`` of the goal, so that
-reaching it stops the cost. A fall does not end it (D4RL's maze environments never end an episode early):
-with a cost every step, an episode that a fall ends costs less than one that goes on, so learners learn to
-fall. With a fall test on the torso's height (outside (0.2, 2.0): the locomotion Ant's (0.2, 1.0) relaxed for
-climbing walls), 5 of 16 fixed bang-bang action vectors ended their episodes within 18-53 steps, at about -140 to
--420, where standing at the start costs about -8000; in a 12k-frame CPU run with that test, TD3's greedy return
-went from -7908 to -306 in its first 400 updates. ``healthy_z_range=(low,
-high)`` turns the test back on. ``info["reached"]`` flags the goal; the paper counts a run successful when its
-score reaches -20000 on its own layout and horizon, which jerl cannot reproduce, so use ``reached`` (or
-``success_return`` on ``info``-less analyses) and say which.
+reaching it stops the cost. Leaving a height range (a fall or a jump) does not end it: D4RL's maze
+environments never end an episode on a fall (their goal-reaching wrapper discards the Ant's own test), and with
+a cost every step an episode that a fall ends costs less than one that goes on, so learners learn to fall.
+Under the former default test (torso height outside (0.2, 2.0), the locomotion Ant's (0.2, 1.0) relaxed for
+climbing walls), 16 random sign vectors held as actions (numpy seed 0) ended 5 of their 16 episodes within 300
+steps, 4 of them within 18-53 steps at returns of about -140 to -420, where standing at the start scores about
+-8000. In a 12k-frame CPU smoke run of
+td3-8-ant-maze with that test, TD3's greedy return went from -7908 to -306 in its first 400 updates; without
+it, the same run's returns stayed at -7564 to -9031 (full episodes). ``healthy_z_range=(low, high)`` (through
+``envs.make`` or ``Config.env_options``) turns the test back on.
+
+``info["reached"]`` flags the goal; the paper counts a run successful when its score reaches -20000 on its own
+layout and horizon, which jerl cannot reproduce, so use ``reached`` (or ``success_return`` on ``info``-less
+analyses) and say which.
 
 Walls are MuJoCo boxes on their own collision bit: walls have ``contype=0, conaffinity=2``, the torso
 ``contype=2`` and the feet ``contype=3`` (their floor bit 1 plus the wall bit), so only the torso and the four
@@ -89,8 +94,8 @@ class AntMaze(Env):
     """``inner`` is the ``mjx.Data``."""
 
     def __init__(self, layout: str = ANT_UMAZE, episode_length: int = 1000, backend: str = "mjx",
-                 goal_radius: float = 1.0, healthy_z_range=None, reset_noise_scale: float = 0.1,
-                 cell: float = CELL):
+                 goal_radius: float = 1.0, healthy_z_range: tuple[float, float] | None = None,
+                 reset_noise_scale: float = 0.1, cell: float = CELL):
         import mujoco
         from mujoco import mjx
 
@@ -102,11 +107,13 @@ class AntMaze(Env):
         if not (goal_radius > 0):
             raise ValueError(f"goal_radius must be > 0, got {goal_radius!r}")
         if healthy_z_range is not None:
+            pair = isinstance(healthy_z_range, (tuple, list)) and len(healthy_z_range) == 2 and not any(
+                isinstance(v, (bool, str, bytes)) for v in healthy_z_range)
             try:
-                lo, hi = (float(v) for v in healthy_z_range)
-            except (TypeError, ValueError):
+                lo, hi = (float(v) for v in healthy_z_range) if pair else (float("nan"),) * 2
+            except (TypeError, ValueError, OverflowError):
                 lo = hi = float("nan")
-            if not 0 <= lo < hi:
+            if not 0 <= lo < hi < float("inf"):
                 raise ValueError("healthy_z_range must be None (a fall does not end the episode) or (low, high) "
                                  f"with 0 <= low < high, got {healthy_z_range!r}")
             healthy_z_range = (lo, hi)

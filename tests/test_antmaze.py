@@ -100,13 +100,21 @@ def test_a_fall_does_not_end_the_episode_unless_a_healthy_range_is_asked_for(maz
     teach learners to fall (see envs/antmaze.py)."""
     s = jax.vmap(maze.reset)(jax.random.split(jax.random.PRNGKey(1), 2))
     d = s.inner
-    # thrown 3 m up: one step (0.05 s) of free fall leaves it above 2.0, outside any healthy range asked for
-    thrown = s.replace(inner=d.replace(qpos=d.qpos.at[:, 2].set(3.0)))
+    # in free fall well above the 1 m walls: one step (0.05 s) moves the torso by about 1-3 cm, so the first
+    # member stays above 2.9 and the second below 2.5
+    thrown = s.replace(inner=d.replace(qpos=d.qpos.at[:, 2].set(jnp.array([3.0, 2.0]))))
     out = jax.jit(jax.vmap(maze.step))(thrown, jnp.zeros((2, 8)))
     assert not np.asarray(out.terminated).any()
-    assert (np.asarray(out.obs[:, 2]) > 2.0).all()
-    strict = envs.make("ant-maze", healthy_z_range=(0.2, 2.0))
+    z = np.asarray(out.obs[:, 2])
+    assert z[0] > 2.9 and 1.5 < z[1] < 2.5, z
+    strict = envs.make("ant-maze", healthy_z_range=(2.5, 2.9))       # both bounds of the test
     out = jax.jit(jax.vmap(strict.step))(thrown, jnp.zeros((2, 8)))
     assert np.asarray(out.terminated).all() and not np.asarray(out.truncated).any()
-    with pytest.raises(ValueError, match="healthy_z_range"):
-        envs.make("ant-maze", healthy_z_range=(1.0, 0.5))
+
+
+@pytest.mark.parametrize("bad", [(1.0, 0.5), (-0.1, 1.0), (0.2, float("nan")), (0.2, float("inf")), (0.2, 1.0, 2.0),
+                                 2.0, "12", "0.2,2.0", (True, 2.0), (10 ** 400, 1.0)])
+def test_a_bad_healthy_range_is_refused_naming_the_field(bad):
+    from envs.antmaze import AntMaze
+    with pytest.raises(ValueError, match=r"healthy_z_range must be None .* \(low, high\) with 0 <= low < high"):
+        AntMaze(healthy_z_range=bad)

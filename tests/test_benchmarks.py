@@ -497,6 +497,7 @@ def test_device_slice_starts_no_new_run_with_less_time_left_than_fresh_min_s(tmp
     script = os.path.join(ROOT, "tools", "device_slice.sh")
     env = dict(os.environ, RUNS=str(tmp_path / "runs"), FRESH_MIN_S="100000")
     env.pop("OUT", None)
+    env.pop("PACK_DIR", None)
     done = subprocess.run(["bash", script, "300", str(queue)], env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert "== late: not started" in done.stdout

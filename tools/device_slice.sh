@@ -4,10 +4,10 @@
 #   tools/device_slice.sh BUDGET_S QUEUE_FILE [JOBS]
 #   RUNS=DIR (default runs): the run folders, kept between slices (on shared storage, or a checkout that stays)
 #   PACK_DIR=DIR (default $OUT if set, else none): where runs.tgz (every run folder without checkpoints) goes
-#   FRESH_MIN_S=S (default 60): start a new run only with at least S seconds left (a run with a checkpoint is
-#     still resumed). A lent machine's checkpoints stay on it, so a run cut off by the end of a session starts
-#     again next time: with S about one run's wall time, the later new runs are skipped and the rest of the device
-#     time is left to shorter work
+#   FRESH_MIN_S=S (default 60): start a new run only with at least S seconds left (a run whose folder has a
+#     config.json is still resumed). A lent machine's checkpoints stay on it, so a run cut off by the end of a
+#     session starts again next time: with S about one run's wall time, the later new runs are skipped and the
+#     rest of the device time is left to shorter work
 # QUEUE_FILE: one run per line, "NAME jerl-train-flags..." (e.g. "td3-ant --env ant --algo td3 --seeds 0 1 2").
 # Each slice works down the queue: a run with RUNS/NAME/final.json is done; one with RUNS/NAME/config.json is
 # resumed; otherwise started. Each gets the time left (minus a margin for packing) as --max-wall-s, so it pauses
@@ -55,4 +55,4 @@ while read -r name flags; do
 done < "$queue"
 while [ "$(running)" -gt 0 ]; do sleep 2; done
 pkill -P $packer 2>/dev/null; kill $packer 2>/dev/null
-if pack && [ -n "$pack_dir" ]; then echo "packed $(du -h $pack_dir/runs.tgz | cut -f1)"; fi
+[ -z "$pack_dir" ] || { pack && echo "packed $(du -h $pack_dir/runs.tgz | cut -f1)"; }
