@@ -19,10 +19,9 @@ a cost every step an episode that a fall ends costs less than one that goes on, 
 Under the former default test (torso height outside (0.2, 2.0), the locomotion Ant's (0.2, 1.0) relaxed for
 climbing walls), 16 random sign vectors held as actions (numpy seed 0) ended 5 of their 16 episodes within 300
 steps, 4 of them within 18-53 steps at returns of about -140 to -420, where standing at the start scores about
--8000. In a 12k-frame CPU smoke run of
-td3-8-ant-maze with that test, TD3's greedy return went from -7908 to -306 in its first 400 updates; without
-it, the same run's returns stayed at -7564 to -9031 (full episodes). ``healthy_z_range=(low, high)`` (through
-``envs.make`` or ``Config.env_options``) turns the test back on.
+-8000. In a 12k-frame CPU smoke run of td3-8-ant-maze with that test, TD3's greedy return went from -7908 to
+-306 in its first 400 updates; without it, the same run's returns stayed at -7564 to -9031 (full episodes).
+``healthy_z_range=(low, high)`` (through ``envs.make`` or ``Config.env_options``) turns the test back on.
 
 ``info["reached"]`` flags the goal; the paper counts a run successful when its score reaches -20000 on its own
 layout and horizon, which jerl cannot reproduce, so use ``reached`` (or ``success_return`` on ``info``-less

@@ -19,7 +19,8 @@
 # the end, so a slice cut short still brings back the metrics written so far.
 set -u
 budget=$1; queue=$2; jobs=${3:-1}
-case ${FRESH_MIN_S:-60} in ''|*[!0-9]*) echo "FRESH_MIN_S must be a whole number of seconds, got '$FRESH_MIN_S'"; exit 2;; esac
+fresh_min=${FRESH_MIN_S:-60}
+case $fresh_min in *[!0-9]*) echo "FRESH_MIN_S must be a whole number of seconds, got '$fresh_min'"; exit 2;; esac
 start=$(date +%s); margin=25
 runs=${RUNS:-runs}; pack_dir=${PACK_DIR:-${OUT:-}}
 mkdir -p "$runs"; runs=$(cd "$runs" && pwd)
@@ -40,7 +41,7 @@ one() {  # NAME FLAGS...: start, resume or skip one run
   [ $left -lt 60 ] && { echo "== $name: no time left in this slice"; return; }
   local args
   if [ -f $runs/$name/config.json ]; then args="--resume $runs/$name"
-  elif [ $left -lt ${FRESH_MIN_S:-60} ]; then echo "== $name: not started, ${left} s left < FRESH_MIN_S"; return
+  elif [ $left -lt $fresh_min ]; then echo "== $name: not started, ${left} s left < FRESH_MIN_S"; return
   else args="$* --out $runs/$name"; fi
   echo "== $name: jerl train $args --max-wall-s $left"
   python3 -m jerl.cli train $args --no-progress --max-wall-s $left 2>&1 \
