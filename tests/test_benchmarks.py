@@ -505,3 +505,37 @@ def test_device_slice_starts_no_new_run_with_less_time_left_than_fresh_min_s(tmp
     env["FRESH_MIN_S"] = "ten"
     bad = subprocess.run(["bash", script, "300", str(queue)], env=env, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "FRESH_MIN_S" in bad.stdout and "'ten'" in bad.stdout
+
+
+def test_land_runs_copies_finished_results_only_and_never_overwrites_silently(tmp_path, capsys):
+    import tarfile
+    from tools.land_runs import land
+    runs = tmp_path / "runs"
+    for name, finished in (("done", True), ("paused", False)):
+        d = runs / name
+        (d / "checkpoints" / "4").mkdir(parents=True)
+        (d / "checkpoints" / "4" / "state").write_text("big")
+        (d / "config.json").write_text('{"algo": "td3"}')
+        (d / "metrics.csv").write_text("frames\n400\n")
+        if finished:
+            (d / "final.json").write_text('{"frames": [400]}')
+    tarball = tmp_path / "runs.tgz"
+    with tarfile.open(tarball, "w:gz") as tar:
+        tar.add(runs, arcname="runs")
+    dest = tmp_path / "results"
+    assert land(str(tarball), str(dest)) == ["done"]
+    assert sorted(p.name for p in (dest / "done").iterdir()) == ["config.json", "final.json", "metrics.csv"]
+    assert not (dest / "paused").exists()
+    assert "skipped paused: not finished" in capsys.readouterr().out
+    # landing the same files again changes nothing; other contents are refused, and nothing is copied
+    assert land(str(tarball), str(dest)) == ["done"]
+    (dest / "done" / "metrics.csv").write_text("frames\n800\n")
+    (dest / "done" / "config.json").unlink()
+    with pytest.raises(SystemExit, match="metrics.csv is already there with other contents"):
+        land(str(tarball), str(dest))
+    assert not (dest / "done" / "config.json").exists()
+    assert (dest / "done" / "metrics.csv").read_text() == "frames\n800\n"
+    assert land(str(tarball), str(dest), replace=True) == ["done"]
+    assert (dest / "done" / "metrics.csv").read_text() == "frames\n400\n"
+    with pytest.raises(SystemExit, match="not in .*: nope"):
+        land(str(tarball), str(dest), names=["nope"])
