@@ -3,8 +3,8 @@ count and their device time, by jerl's named loop (``rollout``: one env step of 
 one trip of the update loop) and by part within it (``env_step``, ``policy``, ``record``, ``replay_sample``, each
 loss, ``adam``, ...), and how much of the traced span the device was idle (launch gaps and host work).
 
-    python benchmarks/device_profile.py --env ant --algos td3 evorainbow --seeds 3 --warm 3 --gens 1 \
-        --cfg warmup_frames=2000 learning_starts=2000 --out profile.json
+    python benchmarks/device_profile.py --env ant --algos td3 evorainbow --seeds 3 --warm 3 --until-training 200 \
+        --gens 1 --cfg warmup_frames=2000 learning_starts=2000 --out profile.json
     python benchmarks/device_profile.py --env ant --algos td3 evorainbow --seeds 3 --updates 200 --out upd.json
     python benchmarks/device_profile.py --quick               # pendulum, small sizes (a CPU smoke test)
 
@@ -161,7 +161,12 @@ def summarise(events: list[dict], index: dict, gens: int, scopes: dict | None = 
 
 
 def profile(algo: str, env_name: str, seeds: int, gens: int, warm: int, overrides: dict, trace_dir: str,
-            cfg: tuple = ()) -> dict:
+            cfg: tuple = (), until_training: int = 0) -> dict:
+    """``until_training``: after the ``warm`` generations, up to that many more, until a generation makes updates in
+    every seed, so that the traced ones train (on Ant the RL warm-up lasts about 50 generations of 40 frames for
+    2,000 frames; sessions 23 and 27 traced warm-up generations by guessing ``--warm``). 0: ``warm`` alone."""
+    if until_training < 0:
+        raise SystemExit(f"device_profile: --until-training must be >= 0 generations, got {until_training}")
     from jerl.cli import _parse_config
     config, hp = presets.make(algo, env_name, **overrides)
     config = config.override(_parse_config(list(cfg)))
@@ -174,6 +179,17 @@ def profile(algo: str, env_name: str, seeds: int, gens: int, warm: int, override
     compile_s = time.perf_counter() - t0
     for _ in range(warm):
         s, _m = step(s)
+    extra = 0
+    if until_training:
+        trained = warm > 0 and bool(jax.numpy.all(_m["n_updates"] > 0))
+        while not trained:
+            if extra == until_training:
+                raise SystemExit(f"device_profile: no generation made updates in every seed within --warm {warm} "
+                                 f"+ --until-training {until_training} generations; pass a larger "
+                                 "--until-training, or --cfg warmup_frames=... learning_starts=...")
+            s, _m = step(s)
+            extra += 1
+            trained = bool(jax.numpy.all(_m["n_updates"] > 0))
     jax.block_until_ready(s)
     state, seen = [s], []
 
@@ -186,7 +202,8 @@ def profile(algo: str, env_name: str, seeds: int, gens: int, warm: int, override
     # (session 23's H100 profile traced one such and could not tell).
     did = {k: [jax.device_get(m[k]).tolist() for m in seen] for k in ("n_updates", "rollout_steps", "stored_frames")
            if k in seen[0]}
-    result.update(algo=algo, env=env_name, seeds=seeds, warm=warm, compile_s=compile_s, traced_generations=did)
+    result.update(algo=algo, env=env_name, seeds=seeds, warm=warm + extra, compile_s=compile_s,
+                  traced_generations=did)
     return result
 
 
@@ -270,6 +287,8 @@ def main():
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--gens", type=int, default=1, help="generations traced")
     p.add_argument("--warm", type=int, default=2, help="untimed generations first (the buffer fills, updates start)")
+    p.add_argument("--until-training", type=int, default=0, metavar="N",
+                   help="then up to N more untimed generations, until one makes updates in every seed")
     p.add_argument("--quick", action="store_true", help="pendulum, small networks, 1 seed: a CPU smoke test")
     p.add_argument("--cfg", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="config overrides as jerl train's --cfg takes them (warmup_frames=1000 learning_starts=1000)")
@@ -299,7 +318,8 @@ def main():
             if a.updates:
                 r = profile_updates(algo, a.env, a.seeds, a.updates, overrides, a.trace_dir or tmp)
             else:
-                r = profile(algo, a.env, a.seeds, a.gens, a.warm, overrides, a.trace_dir or tmp, tuple(a.cfg))
+                r = profile(algo, a.env, a.seeds, a.gens, a.warm, overrides, a.trace_dir or tmp, tuple(a.cfg),
+                            a.until_training)
         r["cfg"] = list(a.cfg)
         r["xla_flags"] = os.environ.get("XLA_FLAGS", "")
         results.append(r)

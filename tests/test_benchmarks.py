@@ -539,3 +539,18 @@ def test_land_runs_copies_finished_results_only_and_never_overwrites_silently(tm
     assert (dest / "done" / "metrics.csv").read_text() == "frames\n400\n"
     with pytest.raises(SystemExit, match="not in .*: nope"):
         land(str(tarball), str(dest), names=["nope"])
+
+
+def test_profile_until_training_traces_a_generation_that_trains(tmp_path):
+    # With a warm-up of 1,000 frames a first generation of pendulum (200-step episodes) is still warm-up; the
+    # profiler steps on until every seed's generation made updates, and says how many it played first.
+    from benchmarks.device_profile import profile
+    small = dict(learner=dict(hidden=(8, 8), critic_hidden=(8, 8)), buffer_size=5_000, warmup_frames=1_000,
+                 learning_starts=1_000)
+    r = profile("td3", "pendulum", 2, 1, 1, small, str(tmp_path), until_training=30)
+    assert r["warm"] > 1
+    assert all(n > 0 for n in r["traced_generations"]["n_updates"][0])
+    with pytest.raises(SystemExit, match="--until-training 1 generations"):
+        profile("td3", "pendulum", 2, 1, 1, small, str(tmp_path), until_training=1)
+    with pytest.raises(SystemExit, match="must be >= 0"):
+        profile("td3", "pendulum", 2, 1, 1, small, str(tmp_path), until_training=-1)
