@@ -180,16 +180,14 @@ def profile(algo: str, env_name: str, seeds: int, gens: int, warm: int, override
     for _ in range(warm):
         s, _m = step(s)
     extra = 0
-    if until_training:
-        trained = warm > 0 and bool(jax.numpy.all(_m["n_updates"] > 0))
-        while not trained:
-            if extra == until_training:
-                raise SystemExit(f"device_profile: no generation made updates in every seed within --warm {warm} "
-                                 f"+ --until-training {until_training} generations; pass a larger "
-                                 "--until-training, or --cfg warmup_frames=... learning_starts=...")
-            s, _m = step(s)
-            extra += 1
-            trained = bool(jax.numpy.all(_m["n_updates"] > 0))
+    # the last untimed generation (if any ran) trained in every seed, so the traced ones will
+    while until_training and not (warm + extra and bool(jax.numpy.all(_m["n_updates"] > 0))):
+        if extra == until_training:
+            raise SystemExit(f"device_profile: no generation made updates in every seed within --warm {warm} "
+                             f"+ --until-training {until_training} generations; pass a larger "
+                             "--until-training, or --cfg warmup_frames=... learning_starts=...")
+        s, _m = step(s)
+        extra += 1
     jax.block_until_ready(s)
     state, seen = [s], []
 
