@@ -27,9 +27,21 @@ steps, 4 of them within 18-53 steps at returns of about -140 to -420, where stan
 layout and horizon, which jerl cannot reproduce, so use ``reached`` (or ``success_return`` on ``info``-less
 analyses) and say which.
 
-Walls are MuJoCo boxes on their own collision bit: walls have ``contype=0, conaffinity=2``, the torso
-``contype=2`` and the feet ``contype=3`` (their floor bit 1 plus the wall bit), so only the torso and the four
-feet test against walls, and walls never against the floor. Adjacent wall cells are merged into rectangles
+The ant's strength and the walls' height are D4RL's, not Brax's: D4RL's ant drives each joint with at most 30
+units of torque (motors of ``ctrlrange`` +-30 and gear 1, reached from actions in [-1, 1] by its NormalizedBoxEnv),
+which jerl writes as ``gear=30`` on actions in [-1, 1]; Brax's ant, written for forward running, has gear 150. Its
+walls are ``maze_height`` 0.5 x ``maze_size_scaling`` 4 = 2 m tall. With Brax's gear, random bang-bang actions
+throw the torso up to 6 m high (no fall test stops it here), over any wall: jerl's first 1M-frame EvoRainbow-Exp
+run on the task (session 28, 1 m walls and gear 150) spent 1% of its stored steps inside the middle wall and
+2-3% beyond the outer ones. ``gear=150.0`` brings Brax's strength back (the tests use it to show the jump).
+Physics stay Brax's MJX settings (0.01 s x 5 substeps, Euler, Newton with 1 iteration), where D4RL steps
+0.02 s x 5 with RK4: an env step here is 0.05 s of motion, not 0.1 s.
+
+Walls are MuJoCo boxes on their own collision bit: walls have ``contype=0, conaffinity=2``, the torso and the
+four feet ``contype=3`` (the floor bit 1 plus the wall bit), so only the torso and the feet test against walls,
+and walls never against the floor. The torso also rests on the floor (in Brax's ant only the feet touch it, and
+without a fall test a flipped torso sank below it). D4RL lets every geom of the ant touch walls and floor; the
+legs' 8 capsules are left out here because each would add 7 candidate pairs that MJX evaluates every step. Adjacent wall cells are merged into rectangles
 (``merged_boxes``: six boxes for the U-maze) to keep the contact pairs few (5 x 6 = 30), because MJX evaluates
 every candidate pair every step.
 """
@@ -54,7 +66,8 @@ ANT_UMAZE = """
 #####
 """
 CELL = 4.0            # metres per maze cell (D4RL's maze_size_scaling for the ant mazes)
-WALL_HEIGHT = 1.0
+WALL_HEIGHT = 2.0     # D4RL's maze_height 0.5 x maze_size_scaling 4
+GEAR = 30.0           # D4RL's ant: motors of ctrlrange +-30 and gear 1, driven from [-1, 1] by NormalizedBoxEnv
 FRAME_SKIP = 5        # Brax's ant: 5 MuJoCo steps of 0.01 s per env step
 WALL_BIT, FLOOR_BIT = 2, 1
 
@@ -92,9 +105,11 @@ def _ant_xml() -> ET.ElementTree:
 class AntMaze(Env):
     """``inner`` is the ``mjx.Data``."""
 
+    ends_at_goal = True       # reaching the goal's radius ends the episode (experiments/maze_heatmaps.py reads it)
+
     def __init__(self, layout: str = ANT_UMAZE, episode_length: int = 1000, backend: str = "mjx",
                  goal_radius: float = 1.0, healthy_z_range: tuple[float, float] | None = None,
-                 reset_noise_scale: float = 0.1, cell: float = CELL):
+                 reset_noise_scale: float = 0.1, cell: float = CELL, gear: float = GEAR):
         import mujoco
         from mujoco import mjx
 
@@ -118,6 +133,9 @@ class AntMaze(Env):
             healthy_z_range = (lo, hi)
         self.cell, self.goal_radius, self.healthy_z_range = float(cell), float(goal_radius), healthy_z_range
         self.reset_noise_scale = float(reset_noise_scale)
+        if not (isinstance(gear, (int, float)) and not isinstance(gear, bool) and 0 < gear < float("inf")):
+            raise ValueError(f"gear must be a positive number (torque per unit of action), got {gear!r}")
+        self.gear = float(gear)
         (rs, cs), (rg, cg) = self.layout.start_cell, self.layout.goal_cell
         self.to_xy = lambda r, c: ((c - cs) * self.cell, (rs - r) * self.cell)   # the start cell is the origin
         self.goal = jnp.asarray(self.to_xy(rg, cg), jnp.float32)
@@ -146,9 +164,11 @@ class AntMaze(Env):
         for geom in root.iter("geom"):
             name = geom.get("name", "")
             if name == "torso_geom":
-                geom.set("contype", str(WALL_BIT))
+                geom.set("contype", str(FLOOR_BIT | WALL_BIT))
             elif name.endswith("foot_geom"):
                 geom.set("contype", str(FLOOR_BIT | WALL_BIT))
+        for motor in root.iter("motor"):
+            motor.set("gear", repr(self.gear))
         world = root.find("worldbody")
         for i, (r0, r1, c0, c1) in enumerate(self.boxes):
             (x0, y0), (x1, y1) = self.to_xy(r1, c0), self.to_xy(r0, c1)      # lower left, upper right centres

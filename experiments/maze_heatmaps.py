@@ -61,12 +61,22 @@ def run_pictures(run_dir: str | list[str], out: str | None) -> dict:
         picture = os.path.join(out, f"heatmap-{config.algo}-{config.env}-{who}.png")
         counts_heatmap(visits[i], env, picture, title=f"{config.algo} on {config.env}: {who} ({len(seeds)} seeds)")
         pictures[who] = picture
-    # The goal counts as reached by a run whose stored steps entered the goal's bin at least once.
+    # The goal counts as reached by a run whose stored steps entered the goal's bin at least once. On a task whose
+    # episodes end on coming within a radius of the goal (Ant Maze: 1 m), the step that enters it ends the
+    # episode and no stored step lies in the goal's bin, so there the count says nothing and is left out (None);
+    # the test episodes' success rate is the measure. The closest stored step (its bin's centre) is given for all.
     gx, gy = env.goal
     x0, _, y0, _ = env.position_extent
     bins = config.visit_bins
-    reached = per_seed[:, :, int((gx - x0) * bins), int((gy - y0) * bins)].sum(axis=1) > 0
-    return {"goal_bin_visited_per_seed": reached.tolist(), "pictures": pictures}
+    ends_at_goal = getattr(env, "ends_at_goal", False)
+    reached = None if ends_at_goal else (
+        per_seed[:, :, int((gx - x0) * bins), int((gy - y0) * bins)].sum(axis=1) > 0).tolist()
+    nx, ny = per_seed.shape[2:]
+    cx, cy = x0 + (np.arange(nx) + 0.5) / bins, y0 + (np.arange(ny) + 0.5) / bins
+    distance = np.hypot(cx[:, None] - float(gx), cy[None, :] - float(gy))
+    visited = per_seed.sum(axis=1) > 0                                        # [seeds, x, y]
+    closest = [float(distance[v].min()) if v.any() else float("nan") for v in visited]
+    return {"goal_bin_visited_per_seed": reached, "closest_to_goal_per_seed": closest, "pictures": pictures}
 
 
 def main(argv=None):

@@ -43,14 +43,18 @@ PAPER = {
 }
 
 
+SUPERSEDED = "superseded"
+
+
 def load_scores(root: str, name: str = "scores.json") -> dict[str, dict[str, dict]]:
     """{task: {algorithm: summary}} from every ``name`` (experiments/report.py's scores.json, or
     scores-success.json) under ``root``; a task found twice is an error (its runs would be scored apart, and one
-    would hide the other)."""
+    would hide the other). Folders under a ``superseded`` folder (runs of a task since fixed, kept as a record) are
+    not read."""
     tasks: dict[str, dict[str, dict]] = {}
     where: dict[str, str] = {}
     for d, _, files in sorted(os.walk(root)):
-        if name not in files:
+        if name not in files or SUPERSEDED in os.path.relpath(d, root).split(os.sep):
             continue
         path = os.path.join(d, name)
         with open(path) as f:

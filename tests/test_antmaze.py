@@ -39,6 +39,10 @@ def test_merged_boxes_cover_every_wall_cell_once():
         np.testing.assert_array_equal(cover, w.astype(int))
 
 
+def walls_of(root):
+    return [g for g in root.iter("geom") if (g.get("name") or "").startswith("wall_")]
+
+
 def fly(env, state, y0, vy, steps):
     """Place the torso at (0, y0) and throw it toward +y (the feet's friction soon stops it); return the last
     state and the torso's y after each step (jitted, vmapped)."""
@@ -62,7 +66,9 @@ def maze():
 def test_collision_bits_and_shapes(maze):
     root = ET.fromstring(maze.xml())
     geoms = {g.get("name"): g for g in root.iter("geom")}
-    assert geoms["torso_geom"].get("contype") == "2"
+    assert geoms["torso_geom"].get("contype") == "3"
+    assert {m.get("gear") for m in root.iter("motor")} == {"30.0"} and len(list(root.iter("motor"))) == 8
+    assert {g.get("size").split()[2] for g in walls_of(root)} == {"1.0"}          # half-heights: walls 2 m tall
     assert all(geoms[f"{n}_foot_geom"].get("contype") == "3" for n in ("left", "right", "third", "fourth"))
     walls = [g for n, g in geoms.items() if (n or "").startswith("wall_")]
     assert len(walls) == 6 and all(g.get("contype") == "0" and g.get("conaffinity") == "2" for g in walls)
@@ -85,6 +91,44 @@ def test_walls_stop_the_torso_the_goal_ends_the_episode_and_reward_is_minus_dist
     assert np.asarray(out.terminated).all() and not np.asarray(out.truncated).any()
     assert (np.asarray(out.info["reached"]) == 1.0).all()
     np.testing.assert_array_equal(out.info["success"], out.info["reached"])
+
+
+def bang_bang(env, n=16, steps=200, hold=10):
+    """Torso positions [steps, n, 3] of n ants playing random sign vectors, each held for ``hold`` steps."""
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    step = jax.jit(jax.vmap(env.step))
+    rng = np.random.default_rng(0)
+    out = []
+    for t in range(steps):
+        if t % hold == 0:
+            a = jnp.asarray(np.sign(rng.standard_normal((n, env.spec.action_size))), jnp.float32)
+        s = step(s, a)
+        out.append(np.asarray(s.inner.qpos[:, :3]))
+    return np.stack(out)
+
+
+def test_the_ant_cannot_jump_the_walls_but_brax_locomotion_strength_could():
+    """D4RL's ant has a fifth of Brax's torque (30, not 150) and D4RL's walls are 2 m tall. With Brax's gear
+    the same bang-bang actions throw the torso above the walls and out of the maze (session 28: a 1M-frame
+    EvoRainbow-Exp run spent 1% of its stored steps inside the middle wall and 2% beyond the outer ones)."""
+    def outside_free_cells(xyz):
+        x, y = xyz[..., 0], xyz[..., 1]
+        inner = (x > -6) & (x < 2) & (y > 2) & (y < 6)          # the wall between start and goal rows
+        outer = (x > 2) | (x < -10) | (y < -2) | (y > 10)
+        return (inner | outer).mean()
+
+    d4rl = bang_bang(envs.make("ant-maze"))
+    assert d4rl[..., 2].max() < 2.0 and outside_free_cells(d4rl) == 0.0, d4rl[..., 2].max()
+    assert d4rl[..., 2].min() > 0.2                               # the torso rests on the floor, not under it
+    brax = bang_bang(envs.make("ant-maze", gear=150.0))
+    assert brax[..., 2].max() > 2.0 and outside_free_cells(brax) > 0.0
+
+
+@pytest.mark.parametrize("bad", [0, -30.0, float("inf"), float("nan"), "30", True, None])
+def test_a_bad_gear_is_refused_naming_the_field(bad):
+    from envs.antmaze import AntMaze
+    with pytest.raises(ValueError, match=r"gear must be a positive number"):
+        AntMaze(gear=bad)
 
 
 def test_without_the_wall_the_same_throw_goes_through():

@@ -48,6 +48,11 @@ def test_overview_reads_every_family_folder_and_refuses_a_task_scored_twice(tmp_
         (tmp_path / family).mkdir()
         (tmp_path / family / "scores.json").write_text(json.dumps({task: {"x": {"final": 1.0}}}))
     assert set(overview.load_scores(str(tmp_path))) == {"ant", "trap-maze"}
+    # a superseded run of a task (kept as a record) is not read, so it neither counts nor collides
+    old = tmp_path / "superseded" / "ant-old"
+    old.mkdir(parents=True)
+    (old / "scores.json").write_text(json.dumps({"ant": {"z": {"final": 3.0}}, "hopper": {"z": {"final": 1.0}}}))
+    assert set(overview.load_scores(str(tmp_path))) == {"ant", "trap-maze"}
     (tmp_path / "again").mkdir()
     (tmp_path / "again" / "scores.json").write_text(json.dumps({"ant": {"y": {"final": 2.0}}}))
     with pytest.raises(ValueError, match="task 'ant' is scored in both"):

@@ -41,6 +41,13 @@ def test_report_counts_the_seeds_that_reached_the_goal_and_draws_their_heatmaps(
         assert (results / f"heatmap-{algo}-trap-maze-rl.png").stat().st_size > 0
     assert not (results / "heatmap-sac-trap-maze-population.png").exists()    # SAC has no population
     assert sum(_goal_bin_hits(str(results / "evorainbow-exp-trap-maze"))) == 2
+    # The closest stored step: the goal's own bin (its centre 1/16 from the goal on each axis) where it was
+    # entered, farther elsewhere; the table lists them by seed.
+    closest = r["scores"]["trap-maze"]["evorainbow-exp"]["closest_to_goal_per_seed"]
+    hits = _goal_bin_hits(str(results / "evorainbow-exp-trap-maze"))
+    for d, hit in zip(closest, hits):
+        assert (abs(d - np.hypot(1 / 16, 1 / 16)) < 1e-9) if hit else d > np.hypot(1 / 16, 1 / 16), (d, hit)
+    assert ", ".join(f"{d:.2f}" for d in closest) + " |" in r["table"]
     # Success rates are written beside the returns' files, not over them.
     assert json.loads((results / "scores-success.json").read_text())["trap-maze"]["sac"][
         "goal_bin_visited_per_seed"] == [False] * 5
