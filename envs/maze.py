@@ -267,6 +267,13 @@ class PointMaze(Env):
     blocked, motion along it or away from it is free.
     """
 
+    success_radius = GOAL_RADIUS     # info["success"] within this distance (experiments/maze_heatmaps.py reads it)
+
+    @property
+    def ends_at_goal(self) -> bool:
+        """Whether entering the success radius ends the episode (experiments/maze_heatmaps.py reads it)."""
+        return bool(self.terminate_on_success)
+
     def __init__(self, layout, reward: str = "dense_exp", episode_length: int = 800, start=None, goal=None,
                  random_start: bool = False, terminate_on_success: bool = False, name: str = "point-maze"):
         self.layout = parse_layout(layout)

@@ -75,7 +75,7 @@ def report(root: str, frames: float, metric: str = "best", plot: bool = True, qu
     table = scores.format_table(rows, digits=2 if quantity == "success" else 1)
     visits = goal_visits(runs, root, plot)
     for task, algo, r in visits:
-        out[task][algo]["goal_bin_visited_per_seed"] = r["goal_bin_visited_per_seed"]
+        out[task][algo]["reached_goal_per_seed"] = r["reached_goal_per_seed"]
         out[task][algo]["closest_to_goal_per_seed"] = r["closest_to_goal_per_seed"]
     if visits:
         table += "\n\n" + visits_table(visits)
@@ -98,13 +98,14 @@ def goal_visits(runs: dict, root: str, plot: bool = True) -> list[tuple[str, str
 
 
 def visits_table(visits: list[tuple[str, str, dict]]) -> str:
-    """The Figure 4 claim as a table: how many seeds' stored steps (population or RL explorer) entered the goal's
-    bin at least once during training (not counted where reaching the goal ends the episode), the closest stored
-    step to the goal over the seeds, and links to the heatmaps."""
+    """The Figure 4 claim as a table: how many seeds' stored steps (population or RL explorer) came within the
+    task's success radius at least once during training (maze_heatmaps.run_pictures: bins wholly inside it; not
+    counted where reaching the goal ends the episode), each seed's closest stored step to the goal, and links to
+    the heatmaps."""
     lines = ["| task | algorithm | seeds that reached the goal in training | heatmaps | closest stored step to the goal, "
              "by seed (bin centres) |", "|---|---|---|---|---|"]
     for task, algo, r in visits:
-        hit, closest = r["goal_bin_visited_per_seed"], r["closest_to_goal_per_seed"]
+        hit, closest = r["reached_goal_per_seed"], r["closest_to_goal_per_seed"]
         pictures = ", ".join(f"[{who}]({os.path.basename(p)})" for who, p in r["pictures"].items())
         count = (f"{sum(hit)} of {len(hit)}" if hit is not None
                  else "not counted: reaching the goal ends the episode")

@@ -31,34 +31,54 @@ def _goal_bin_hits(run: str) -> list[bool]:
     return [bool(v[s, :, x, y].sum() > 0) for s in range(v.shape[0])]
 
 
+def _success_hits(run: str) -> list[bool]:
+    """Seeds with a stored step in a bin whose four corners all lie within 0.5 of the goal (7, 5): every step in
+    such a bin was a success (a point maze's info["success"]), counted bin by bin."""
+    v = np.load(os.path.join(run, "visits.npy")).sum(axis=1)
+    hits = []
+    for counts in v:
+        hit = False
+        for i, j in zip(*np.nonzero(counts)):
+            x0, y0 = -0.5 + i / 8, -0.5 + j / 8
+            corners = [(x0 + a / 8 - 7.0, y0 + b / 8 - 5.0) for a in (0, 1) for b in (0, 1)]
+            hit |= all(dx * dx + dy * dy <= 0.25 for dx, dy in corners)
+        hits.append(hit)
+    return hits
+
+
 def test_report_counts_the_seeds_that_reached_the_goal_and_draws_their_heatmaps(results):
     r = report.report(str(results), frames=1_000_000, quantity="success")
     for algo in ("evorainbow-exp", "evorainbow", "sac"):
         run = str(results / f"{algo}-trap-maze")
-        hits = _goal_bin_hits(run)
-        assert r["scores"]["trap-maze"][algo]["goal_bin_visited_per_seed"] == hits
+        hits = _success_hits(run)
+        assert r["scores"]["trap-maze"][algo]["reached_goal_per_seed"] == hits
         assert f"| trap-maze | {algo} | {sum(hits)} of 5 |" in r["table"]
         assert (results / f"heatmap-{algo}-trap-maze-rl.png").stat().st_size > 0
     assert not (results / "heatmap-sac-trap-maze-population.png").exists()    # SAC has no population
-    assert sum(_goal_bin_hits(str(results / "evorainbow-exp-trap-maze"))) == 2
+    # Every seed whose steps entered the goal's own bin (seeds 0 and 4) is counted; so are seeds 2 and 3, whose
+    # steps came within the success radius without touching that 1/8 x 1/8 bin; EvoRainbow's seed 4 came within
+    # it in 7 stored steps.
+    assert _goal_bin_hits(str(results / "evorainbow-exp-trap-maze")) == [True, False, False, False, True]
+    assert _success_hits(str(results / "evorainbow-exp-trap-maze")) == [True, False, True, True, True]
+    assert _success_hits(str(results / "evorainbow-trap-maze")) == [False] * 4 + [True]
     # The closest stored step: the goal's own bin (its centre 1/16 from the goal on each axis) where it was
     # entered, farther elsewhere; the table lists them by seed.
     closest = r["scores"]["trap-maze"]["evorainbow-exp"]["closest_to_goal_per_seed"]
     hits = _goal_bin_hits(str(results / "evorainbow-exp-trap-maze"))
-    for d, hit in zip(closest, hits):
+    for d, hit in zip(closest, hits):                 # the goal is a corner of its bin: its centre is 1/16 off
         assert (abs(d - np.hypot(1 / 16, 1 / 16)) < 1e-9) if hit else d > np.hypot(1 / 16, 1 / 16), (d, hit)
     assert ", ".join(f"{d:.2f}" for d in closest) + " |" in r["table"]
     # Success rates are written beside the returns' files, not over them.
     assert json.loads((results / "scores-success.json").read_text())["trap-maze"]["sac"][
-        "goal_bin_visited_per_seed"] == [False] * 5
+        "reached_goal_per_seed"] == [False] * 5
     assert (results / "curves-trap-maze-success.png").exists() and not (results / "scores.json").exists()
     returns = report.report(str(results), frames=1_000_000, plot=False)
     assert returns["scores"]["trap-maze"]["sac"]["final"] > 100 and (results / "scores.json").exists()
 
-    # A run whose counts never enter the goal's bin reaches it in no seed.
+    # A run whose counts never come within the success radius reaches the goal in no seed.
     run = results / "evorainbow-exp-trap-maze"
     v = np.load(run / "visits.npy")
-    v[:, :, int(7.5 * 8), int(5.5 * 8)] = 0
+    v[:, :, 7 * 8 - 4:8 * 8 + 4, 5 * 8 - 4:6 * 8 + 4] = 0           # the square of side 1 round the goal
     np.save(run / "visits.npy", v)
     r = report.report(str(results), frames=1_000_000, quantity="success", plot=False)
     assert "| trap-maze | evorainbow-exp | 0 of 5 | - |" in r["table"]
@@ -91,10 +111,11 @@ def test_a_run_split_by_seeds_over_folders_is_scored_as_one(results, tmp_path):
     merged = report.report(str(split), frames=1_000_000, quantity="success", plot=False)
     assert set(merged["scores"]["trap-maze"]) == set(whole["scores"]["trap-maze"])
     a, b = whole["scores"]["trap-maze"]["evorainbow-exp"], merged["scores"]["trap-maze"]["evorainbow-exp"]
-    for key in ("final", "final_ci", "auc", "seeds", "final_per_seed", "goal_bin_visited_per_seed"):
+    for key in ("final", "final_ci", "auc", "seeds", "final_per_seed", "reached_goal_per_seed",
+                "closest_to_goal_per_seed"):
         assert a[key] == b[key], key
-    assert a["goal_bin_visited_per_seed"] == [True, False, False, False, True]     # seeds 0 and 4
-    assert "| trap-maze | evorainbow-exp | 2 of 5 |" in merged["table"]
+    assert a["reached_goal_per_seed"] == [True, False, True, True, True]
+    assert "| trap-maze | evorainbow-exp | 4 of 5 |" in merged["table"]
 
     # Folders that share a seed are not one run: the later is scored apart, named by its folder; so is one whose
     # hyperparameters differ.
@@ -111,3 +132,18 @@ def test_a_run_split_by_seeds_over_folders_is_scored_as_one(results, tmp_path):
     apart = report.report(str(split), frames=1_000_000, plot=False)["scores"]["trap-maze"]
     assert apart["evorainbow-exp"]["seeds"] == 5 and apart["evorainbow-exp (evorainbow-exp-c)"]["seeds"] == 1
     assert "evorainbow-exp (evorainbow-exp-d)" in apart
+
+
+def test_where_reaching_the_goal_ends_the_episode_the_training_count_is_left_out(tmp_path):
+    """Ant Maze's episodes end within 1 m of the goal, so its stored steps stop short of it: the table says the
+    count does not apply and lists the closest stored steps (the superseded run's: about 1 m, by seed)."""
+    src = os.path.join(os.path.dirname(RESULTS), "superseded", "ant-maze-1m-brax-gear")
+    if not os.path.isdir(src):
+        pytest.skip("experiments/results/superseded/ant-maze-1m-brax-gear is not in this checkout")
+    out = tmp_path / "ant-maze"
+    shutil.copytree(src, out, ignore=shutil.ignore_patterns("*.png", "scores*", "README.md"))
+    r = report.report(str(out), frames=1_000_000, plot=False)
+    s = r["scores"]["ant-maze"]["evorainbow-exp"]
+    assert s["reached_goal_per_seed"] is None
+    assert "| ant-maze | evorainbow-exp | not counted: reaching the goal ends the episode |" in r["table"]
+    assert all(0.9 < d < 1.1 for d in s["closest_to_goal_per_seed"]), s["closest_to_goal_per_seed"]
