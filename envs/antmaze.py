@@ -17,7 +17,7 @@ reaching it stops the cost. Leaving a height range (a fall or a jump) does not e
 environments never end an episode on a fall (their goal-reaching wrapper discards the Ant's own test), and with
 a cost every step an episode that a fall ends costs less than one that goes on, so learners learn to fall.
 Under the former default test (torso height outside (0.2, 2.0), the locomotion Ant's (0.2, 1.0) relaxed for
-climbing walls), 16 random sign vectors held as actions (numpy seed 0) ended 5 of their 16 episodes within 300
+climbing the then 1 m walls), with the then ant (Brax's gear 150; see below), 16 random sign vectors held as actions (numpy seed 0) ended 5 of their 16 episodes within 300
 steps, 4 of them within 18-53 steps at returns of about -140 to -420, where standing at the start scores about
 -8000. In a 12k-frame CPU smoke run of td3-8-ant-maze with that test, TD3's greedy return went from -7908 to
 -306 in its first 400 updates; without it, the same run's returns stayed at -7564 to -9031 (full episodes).
@@ -32,8 +32,9 @@ units of torque (motors of ``ctrlrange`` +-30 and gear 1, reached from actions i
 which jerl writes as ``gear=30`` on actions in [-1, 1]; Brax's ant, written for forward running, has gear 150. Its
 walls are ``maze_height`` 0.5 x ``maze_size_scaling`` 4 = 2 m tall. With Brax's gear, random bang-bang actions
 throw the torso up to 6 m high (no fall test stops it here), over any wall: jerl's first 1M-frame EvoRainbow-Exp
-run on the task (session 28, 1 m walls and gear 150) spent 1% of its stored steps inside the middle wall and
-2-3% beyond the outer ones. ``gear=150.0`` brings Brax's strength back (the tests use it to show the jump).
+run on the task (session 28, 1 m walls and gear 150) spent 1% of its population's stored steps inside the middle
+wall and about 4% (1.4-5.4% by seed) in or beyond the outer ones. ``gear=150.0`` brings Brax's strength back (the
+tests use it to show the jump); the walls stay 2 m tall and the torso on the floor, so it is not the old task.
 Physics stay Brax's MJX settings (0.01 s x 5 substeps, Euler, Newton with 1 iteration), where D4RL steps
 0.02 s x 5 with RK4: an env step here is 0.05 s of motion, not 0.1 s.
 
@@ -41,12 +42,13 @@ Walls are MuJoCo boxes on their own collision bit: walls have ``contype=0, conaf
 four feet ``contype=3`` (the floor bit 1 plus the wall bit), so only the torso and the feet test against walls,
 and walls never against the floor. The torso also rests on the floor (in Brax's ant only the feet touch it, and
 without a fall test a flipped torso sank below it). D4RL lets every geom of the ant touch walls and floor; the
-legs' 8 capsules are left out here because each would add 7 candidate pairs that MJX evaluates every step. Adjacent wall cells are merged into rectangles
-(``merged_boxes``: six boxes for the U-maze) to keep the contact pairs few (5 x 6 = 30), because MJX evaluates
-every candidate pair every step.
+legs' 12 capsules (hip, thigh and shin of each leg) are left out here: they would add 84 candidate pairs, which
+MJX evaluates every step. Adjacent wall cells are merged into rectangles (``merged_boxes``: six boxes for the
+U-maze) to keep the wall pairs few (5 x 6 = 30).
 """
 from __future__ import annotations
 
+import numbers
 import xml.etree.ElementTree as ET
 
 import jax
@@ -133,9 +135,13 @@ class AntMaze(Env):
             healthy_z_range = (lo, hi)
         self.cell, self.goal_radius, self.healthy_z_range = float(cell), float(goal_radius), healthy_z_range
         self.reset_noise_scale = float(reset_noise_scale)
-        if not (isinstance(gear, (int, float)) and not isinstance(gear, bool) and 0 < gear < float("inf")):
-            raise ValueError(f"gear must be a positive number (torque per unit of action), got {gear!r}")
-        self.gear = float(gear)
+        try:
+            g = float(gear) if isinstance(gear, numbers.Real) and not isinstance(gear, (bool, np.bool_)) else -1.0
+        except OverflowError:
+            g = -1.0
+        if not 0 < g < float("inf"):
+            raise ValueError(f"gear must be a positive finite number (torque per unit of action), got {gear!r}")
+        self.gear = g
         (rs, cs), (rg, cg) = self.layout.start_cell, self.layout.goal_cell
         self.to_xy = lambda r, c: ((c - cs) * self.cell, (rs - r) * self.cell)   # the start cell is the origin
         self.goal = jnp.asarray(self.to_xy(rg, cg), jnp.float32)

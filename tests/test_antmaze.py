@@ -110,7 +110,7 @@ def bang_bang(env, n=16, steps=200, hold=10):
 def test_the_ant_cannot_jump_the_walls_but_brax_locomotion_strength_could():
     """D4RL's ant has a fifth of Brax's torque (30, not 150) and D4RL's walls are 2 m tall. With Brax's gear
     the same bang-bang actions throw the torso above the walls and out of the maze (session 28: a 1M-frame
-    EvoRainbow-Exp run spent 1% of its stored steps inside the middle wall and 2% beyond the outer ones)."""
+    EvoRainbow-Exp run spent 1% of its stored steps inside the middle wall and 4% in or beyond the outer ones)."""
     def outside_free_cells(xyz):
         x, y = xyz[..., 0], xyz[..., 1]
         inner = (x > -6) & (x < 2) & (y > 2) & (y < 6)          # the wall between start and goal rows
@@ -118,17 +118,22 @@ def test_the_ant_cannot_jump_the_walls_but_brax_locomotion_strength_could():
         return (inner | outer).mean()
 
     d4rl = bang_bang(envs.make("ant-maze"))
-    assert d4rl[..., 2].max() < 2.0 and outside_free_cells(d4rl) == 0.0, d4rl[..., 2].max()
+    assert d4rl[..., 2].max() < 1.8 and outside_free_cells(d4rl) == 0.0, d4rl[..., 2].max()   # 1.60 measured
     assert d4rl[..., 2].min() > 0.2                               # the torso rests on the floor, not under it
     brax = bang_bang(envs.make("ant-maze", gear=150.0))
     assert brax[..., 2].max() > 2.0 and outside_free_cells(brax) > 0.0
 
 
-@pytest.mark.parametrize("bad", [0, -30.0, float("inf"), float("nan"), "30", True, None])
+@pytest.mark.parametrize("bad", [0, -30.0, float("inf"), float("nan"), "30", True, None, 10 ** 400, np.bool_(True)])
 def test_a_bad_gear_is_refused_naming_the_field(bad):
     from envs.antmaze import AntMaze
-    with pytest.raises(ValueError, match=r"gear must be a positive number"):
+    with pytest.raises(ValueError, match=r"gear must be a positive finite number"):
         AntMaze(gear=bad)
+
+
+def test_a_numpy_gear_is_taken():
+    root = ET.fromstring(envs.make("ant-maze", gear=np.float32(60)).xml())
+    assert {m.get("gear") for m in root.iter("motor")} == {"60.0"}
 
 
 def test_without_the_wall_the_same_throw_goes_through():
@@ -144,7 +149,7 @@ def test_a_fall_does_not_end_the_episode_unless_a_healthy_range_is_asked_for(maz
     teach learners to fall (see envs/antmaze.py)."""
     s = jax.vmap(maze.reset)(jax.random.split(jax.random.PRNGKey(1), 2))
     d = s.inner
-    # in free fall well above the 1 m walls: one step (0.05 s) moves the torso by about 1-3 cm, so the first
+    # in free fall, the first well above the 2 m walls: one step (0.05 s) moves the torso by about 1-3 cm, so the first
     # member stays above 2.9 and the second below 2.5
     thrown = s.replace(inner=d.replace(qpos=d.qpos.at[:, 2].set(jnp.array([3.0, 2.0]))))
     out = jax.jit(jax.vmap(maze.step))(thrown, jnp.zeros((2, 8)))
