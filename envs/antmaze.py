@@ -226,6 +226,8 @@ class AntMaze(Env):
         return d, self._obs(d), -info["distance"], terminated, info
 
 
-@register("ant-maze")
+# Version 2 (2026-12-23, session 28): D4RL's gear 30 and 2 m walls, the torso on the floor (version 1: Brax's gear
+# 150, 1 m walls; its ant jumped the walls).
+@register("ant-maze", version=2)
 def _ant_maze(**options) -> Env:
     return AntMaze(**options)

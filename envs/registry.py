@@ -7,15 +7,25 @@ from typing import Callable
 from envs.base import Env
 
 _REGISTRY: dict[str, Callable[..., Env]] = {}
+_VERSIONS: dict[str, int] = {}
 
 
-def register(name: str):
+def register(name: str, version: int = 1):
+    """``version``: raised when a task's dynamics or reward change, so that a run made on the old task is told
+    apart (jerl.train records it in config.json and refuses to resume across it)."""
     def deco(factory: Callable[..., Env]):
         if name in _REGISTRY:
             raise ValueError(f"environment {name!r} is registered twice")
         _REGISTRY[name] = factory
+        _VERSIONS[name] = int(version)
         return factory
     return deco
+
+
+def version(name: str) -> int:
+    """The task's version (1 unless it changed since runs were first made on it)."""
+    _load_all()
+    return _VERSIONS.get(name, 1)
 
 
 def names() -> list[str]:

@@ -44,7 +44,10 @@ def find_runs(root: str) -> dict[str, dict[str, list[str]]]:
             cfg, seeds, hps = saved["config"], set(saved.get("seeds") or []), saved.get("hparams") or []
             # Only a folder whose seeds all ran one setting (not a sweep) and that says which seeds it holds can
             # be part of a run split by seeds.
-            key = json.dumps([cfg, hps[0]], sort_keys=True) if seeds and hps and all(h == hps[0] for h in hps) else None
+            # The task's version (jerl.train's record of a task changed since its first runs) is part of the key:
+            # folders made on two versions of a task are two runs.
+            key = (json.dumps([cfg, hps[0], saved.get("task_version")], sort_keys=True)
+                   if seeds and hps and all(h == hps[0] for h in hps) else None)
             task = found.setdefault(cfg["env"], {})
             # The key holds the config, so a group with this key is of this algorithm.
             group = next((g for g in groups.get(cfg["env"], []) if key is not None and g[1] == key

@@ -54,8 +54,15 @@ def make_train(config: Config):
 
 
 def run_record(config: Config, hps: Sequence[HParams], seeds: Sequence[int]) -> dict:
-    """What identifies a run: a resume must match it exactly."""
-    return {"config": config.to_dict(), "hparams": [hp.to_dict() for hp in hps], "seeds": list(seeds)}
+    """What identifies a run: a resume must match it exactly. A task changed since runs were first made on it
+    (``envs.registry.version`` above 1) adds its version, so that a run of the old task is not resumed on the new
+    one; other runs' records are as before."""
+    import envs.registry
+    record = {"config": config.to_dict(), "hparams": [hp.to_dict() for hp in hps], "seeds": list(seeds)}
+    task_version = envs.registry.version(config.env)
+    if task_version > 1:
+        record["task_version"] = task_version
+    return record
 
 
 def load_run(out_dir: str) -> tuple[Config, list[HParams], list[int]]:

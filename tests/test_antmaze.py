@@ -1,6 +1,7 @@
 """Ant Maze on MJX: merged wall boxes, collision bits, walls that stop the torso (and nothing without them),
 reward = -distance, the goal terminating the episode and a fall not (unless asked), reset/step under jit and
 vmap."""
+import json
 import xml.etree.ElementTree as ET
 
 import jax
@@ -167,3 +168,21 @@ def test_a_bad_healthy_range_is_refused_naming_the_field(bad):
     from envs.antmaze import AntMaze
     with pytest.raises(ValueError, match=r"healthy_z_range must be None .* \(low, high\) with 0 <= low < high"):
         AntMaze(healthy_z_range=bad)
+
+
+def test_a_run_of_the_old_ant_maze_is_not_resumed_on_the_new_one():
+    """Ant Maze is at version 2 (D4RL's gear and walls): its runs record it, and a run folder made before (no
+    version) is refused with the field named; tasks that never changed keep their records as before."""
+    from jerl import presets
+    from jerl.train import _check_same_run, run_record
+    import envs.registry
+    assert envs.registry.version("ant-maze") == 2 and envs.registry.version("trap-maze") == 1
+    config, hp = presets.make("td3", "ant-maze")
+    now = run_record(config, [hp], [0])
+    assert now["task_version"] == 2
+    old = {k: v for k, v in json.loads(json.dumps(now)).items() if k != "task_version"}
+    with pytest.raises(ValueError, match=r"task_version was None in the saved run, now 2"):
+        _check_same_run(old, now)
+    _check_same_run(json.loads(json.dumps(now)), now)
+    maze_config, maze_hp = presets.make("td3", "trap-maze")
+    assert "task_version" not in run_record(maze_config, [maze_hp], [0])

@@ -133,6 +133,20 @@ def test_a_run_split_by_seeds_over_folders_is_scored_as_one(results, tmp_path):
     assert apart["evorainbow-exp"]["seeds"] == 5 and apart["evorainbow-exp (evorainbow-exp-c)"]["seeds"] == 1
     assert "evorainbow-exp (evorainbow-exp-d)" in apart
 
+    # A folder of a new seed made on another version of the task (jerl.train's task_version) is another run too.
+    e = split / "evorainbow-exp-e"
+    shutil.copytree(d, e)
+    saved = json.loads((e / "config.json").read_text())
+    saved["hparams"][0]["tau_ea"] = json.loads((split / "evorainbow-exp-b" / "config.json").read_text())[
+        "hparams"][0]["tau_ea"]
+    saved["seeds"], saved["task_version"] = [8], 2
+    (e / "config.json").write_text(json.dumps(saved))
+    lines = (e / "metrics.csv").read_text().splitlines()
+    rows = [ln.split(",") for ln in lines[1:]]
+    (e / "metrics.csv").write_text("\n".join([lines[0]] + [",".join(r[:col] + ["8"] + r[col + 1:]) for r in rows]) + "\n")
+    apart = report.report(str(split), frames=1_000_000, plot=False)["scores"]["trap-maze"]
+    assert apart["evorainbow-exp"]["seeds"] == 5 and "evorainbow-exp (evorainbow-exp-e)" in apart
+
 
 def test_where_reaching_the_goal_ends_the_episode_the_training_count_is_left_out(tmp_path):
     """Ant Maze's episodes end within 1 m of the goal, so its stored steps stop short of it: the table says the
