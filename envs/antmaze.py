@@ -169,9 +169,7 @@ class AntMaze(Env):
         self._init_qpos = np.array([float(v) for v in data.split()])
         for geom in root.iter("geom"):
             name = geom.get("name", "")
-            if name == "torso_geom":
-                geom.set("contype", str(FLOOR_BIT | WALL_BIT))
-            elif name.endswith("foot_geom"):
+            if name == "torso_geom" or name.endswith("foot_geom"):
                 geom.set("contype", str(FLOOR_BIT | WALL_BIT))
         for motor in root.iter("motor"):
             motor.set("gear", repr(self.gear))

@@ -63,7 +63,7 @@ def run_pictures(run_dir: str | list[str], out: str | None) -> dict:
         pictures[who] = picture
     # A seed reached the goal in training when some stored step lies in a bin wholly within the task's success
     # radius (``env.success_radius``: the point mazes' 0.5; their episodes go on at the goal), so that every step
-    # counted was a success; tasks without a radius fall back to the goal's own bin. On a task whose episodes end
+    # counted was a success. On a task whose episodes end
     # on entering the radius (Ant Maze: ``env.ends_at_goal``), the step that enters it ends the episode and the
     # stored steps stop short of it, so there the count says nothing and is left out (None); the test episodes'
     # success rate is the measure. The closest stored step (its bin's centre) is given for every task.
@@ -74,17 +74,14 @@ def run_pictures(run_dir: str | list[str], out: str | None) -> dict:
     cx, cy = x0 + (np.arange(nx) + 0.5) / bins, y0 + (np.arange(ny) + 0.5) / bins
     distance = np.hypot(cx[:, None] - gx, cy[None, :] - gy)                 # bin centres to the goal [x, y]
     visited = per_seed.sum(axis=1) > 0                                        # [seeds, x, y]
-    radius = getattr(env, "success_radius", None)
-    if getattr(env, "ends_at_goal", False):
+    if env.ends_at_goal:
         reached = None
-    elif radius is not None:
+    else:
         # a bin lies wholly within the disc when its farthest corner does (the disc is convex)
         far_x = np.maximum(np.abs(cx - 0.5 / bins - gx), np.abs(cx + 0.5 / bins - gx))
         far_y = np.maximum(np.abs(cy - 0.5 / bins - gy), np.abs(cy + 0.5 / bins - gy))
-        inside = np.hypot(far_x[:, None], far_y[None, :]) <= radius
+        inside = np.hypot(far_x[:, None], far_y[None, :]) <= env.success_radius
         reached = [bool((v & inside).any()) for v in visited]
-    else:
-        reached = [bool(v[int((gx - x0) * bins), int((gy - y0) * bins)]) for v in visited]
     closest = [float(distance[v].min()) if v.any() else float("nan") for v in visited]
     return {"reached_goal_per_seed": reached, "closest_to_goal_per_seed": closest, "pictures": pictures}
 

@@ -40,10 +40,6 @@ def test_merged_boxes_cover_every_wall_cell_once():
         np.testing.assert_array_equal(cover, w.astype(int))
 
 
-def walls_of(root):
-    return [g for g in root.iter("geom") if (g.get("name") or "").startswith("wall_")]
-
-
 def fly(env, state, y0, vy, steps):
     """Place the torso at (0, y0) and throw it toward +y (the feet's friction soon stops it); return the last
     state and the torso's y after each step (jitted, vmapped)."""
@@ -69,9 +65,9 @@ def test_collision_bits_and_shapes(maze):
     geoms = {g.get("name"): g for g in root.iter("geom")}
     assert geoms["torso_geom"].get("contype") == "3"
     assert {m.get("gear") for m in root.iter("motor")} == {"30.0"} and len(list(root.iter("motor"))) == 8
-    assert {g.get("size").split()[2] for g in walls_of(root)} == {"1.0"}          # half-heights: walls 2 m tall
     assert all(geoms[f"{n}_foot_geom"].get("contype") == "3" for n in ("left", "right", "third", "fourth"))
     walls = [g for n, g in geoms.items() if (n or "").startswith("wall_")]
+    assert {g.get("size").split()[2] for g in walls} == {"1.0"}                  # half-heights: walls 2 m tall
     assert len(walls) == 6 and all(g.get("contype") == "0" and g.get("conaffinity") == "2" for g in walls)
     assert maze.spec.observation_shape == (29,) and maze.spec.action_size == 8
     np.testing.assert_allclose(maze.goal, [0.0, 8.0])
