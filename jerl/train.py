@@ -82,6 +82,12 @@ def _check_same_run(saved: dict, now: dict) -> None:
         elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b) and path == "hparams":
             for i, (x, y) in enumerate(zip(a, b)):
                 diff(x, y, f"{path}[{i}]")
+        elif a != b and path == "task_version":
+            task = now["config"].get("env")
+            raise ValueError(f"cannot resume into a different run: task_version was {a!r} in the saved run, now "
+                             f"{b!r}: the folder was made on version {a or 1} of task {task!r} (before version "
+                             f"{b}, which changed the task; see envs.registry.version), so its run cannot go on "
+                             "here: start a new run folder")
         elif a != b:
             raise ValueError(f"cannot resume into a different run: {path} was {a!r} in the saved run, now {b!r}")
     now = json.loads(json.dumps(now))     # compare as saved: tuples become lists

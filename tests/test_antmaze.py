@@ -177,7 +177,8 @@ def test_a_run_of_the_old_ant_maze_is_not_resumed_on_the_new_one():
     now = run_record(config, [hp], [0])
     assert now["task_version"] == 2
     old = {k: v for k, v in json.loads(json.dumps(now)).items() if k != "task_version"}
-    with pytest.raises(ValueError, match=r"task_version was None in the saved run, now 2"):
+    with pytest.raises(ValueError, match=r"task_version was None in the saved run, now 2: the folder was made on "
+                       r"version 1 of task 'ant-maze' .* start a new run folder"):
         _check_same_run(old, now)
     _check_same_run(json.loads(json.dumps(now)), now)
     maze_config, maze_hp = presets.make("td3", "trap-maze")
