@@ -507,6 +507,26 @@ def test_device_slice_starts_no_new_run_with_less_time_left_than_fresh_min_s(tmp
     assert bad.returncode == 2 and "FRESH_MIN_S" in bad.stdout and "'ten'" in bad.stdout
 
 
+def test_device_slice_checkpoint_every_overrides_the_queue_line(tmp_path):
+    # The queue asks for a save every chunk; CHECKPOINT_EVERY=0 leaves only the one made when the run ends (a
+    # 600-frame point run is two chunks, so without the override there are two).
+    queue = tmp_path / "q.txt"
+    queue.write_text("tiny --env point --algo td3 --frames 600 --seeds 0 --checkpoint-every 1\n")
+    script = os.path.join(ROOT, "tools", "device_slice.sh")
+    env = dict(os.environ, RUNS=str(tmp_path / "runs"), CHECKPOINT_EVERY="0")
+    env.pop("OUT", None)
+    env.pop("PACK_DIR", None)
+    done = subprocess.run(["bash", script, "300", str(queue)], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "--checkpoint-every 1 --out" in done.stdout and "--checkpoint-every 0" in done.stdout
+    run = tmp_path / "runs" / "tiny"
+    assert (run / "final.json").exists()
+    assert sorted(os.listdir(run / "checkpoints")) == ["2"]
+    env["CHECKPOINT_EVERY"] = "-1"
+    bad = subprocess.run(["bash", script, "300", str(queue)], env=env, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "CHECKPOINT_EVERY" in bad.stdout and "'-1'" in bad.stdout
+
+
 def test_land_runs_copies_finished_results_only_and_never_overwrites_silently(tmp_path, capsys):
     import tarfile
     from tools.land_runs import land

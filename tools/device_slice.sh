@@ -8,6 +8,10 @@
 #     config.json is still resumed). A lent machine's checkpoints stay on it, so a run cut off by the end of a
 #     session starts again next time: with S about one run's wall time, the later new runs are skipped and the
 #     rest of the device time is left to shorter work
+#   CHECKPOINT_EVERY=N (default: the queue line's --checkpoint-every): save every N chunks, 0 only when the run
+#     pauses or ends (a pause always saves). On a lent machine the periodic saves guard nothing that outlives it
+#     and cost GPU time: a replay buffer of 5 Ant Maze seeds took 1.0-3.4 s a save, 14% of session 29's TD3 run
+#     (54 saves at --checkpoint-every 4). The flag is a run setting, not part of what the run computes
 # QUEUE_FILE: one run per line, "NAME jerl-train-flags..." (e.g. "td3-ant --env ant --algo td3 --seeds 0 1 2").
 # Each slice works down the queue: a run with RUNS/NAME/final.json is done; one with RUNS/NAME/config.json is
 # resumed; otherwise started. Each gets the time left (minus a margin for packing) as --max-wall-s, so it pauses
@@ -21,6 +25,8 @@ set -u
 budget=$1; queue=$2; jobs=${3:-1}
 fresh_min=${FRESH_MIN_S:-60}
 case $fresh_min in *[!0-9]*) echo "FRESH_MIN_S must be a whole number of seconds, got '$fresh_min'"; exit 2;; esac
+ckpt_every=${CHECKPOINT_EVERY-}
+case $ckpt_every in *[!0-9]*) echo "CHECKPOINT_EVERY must be a whole number of chunks (0: only at a pause or the end), got '$ckpt_every'"; exit 2;; esac
 start=$(date +%s); margin=25
 runs=${RUNS:-runs}; pack_dir=${PACK_DIR:-${OUT:-}}
 mkdir -p "$runs"; runs=$(cd "$runs" && pwd)
@@ -43,6 +49,7 @@ one() {  # NAME FLAGS...: start, resume or skip one run
   if [ -f $runs/$name/config.json ]; then args="--resume $runs/$name"
   elif [ $left -lt $fresh_min ]; then echo "== $name: not started, ${left} s left < FRESH_MIN_S"; return
   else args="$* --out $runs/$name"; fi
+  [ -n "$ckpt_every" ] && args="$args --checkpoint-every $ckpt_every"   # after the queue's: the last flag wins
   echo "== $name: jerl train $args --max-wall-s $left"
   python3 -m jerl.cli train $args --no-progress --max-wall-s $left 2>&1 \
     | grep --line-buffered -vE "warn|Brax System|Failed to import|slow_operation|Constant folding|^$" \
