@@ -491,39 +491,40 @@ def test_peer_table_compares_cut_short_runs_at_the_frames_all_reached(tmp_path, 
     assert "| jerl-sac-8 (window 50) | cpu | 300 of 300 | 11.0 +- 0.0 | 7.0 | 7.0 (at 100) | 2 |" in out, out
 
 
-def test_device_slice_starts_no_new_run_with_less_time_left_than_fresh_min_s(tmp_path):
+def _slice(tmp_path, line, **env_vars):
+    """tools/device_slice.sh's command, a queue of one line and its environment (no packing)."""
     queue = tmp_path / "q.txt"
-    queue.write_text("late --env point --algo td3 --frames 600 --seeds 0\n")
-    script = os.path.join(ROOT, "tools", "device_slice.sh")
-    env = dict(os.environ, RUNS=str(tmp_path / "runs"), FRESH_MIN_S="100000")
+    queue.write_text(line + "\n")
+    env = dict(os.environ, RUNS=str(tmp_path / "runs"), **env_vars)
     env.pop("OUT", None)
     env.pop("PACK_DIR", None)
-    done = subprocess.run(["bash", script, "300", str(queue)], env=env, capture_output=True, text=True, timeout=60)
+    return ["bash", os.path.join(ROOT, "tools", "device_slice.sh"), "300", str(queue)], env
+
+
+def test_device_slice_starts_no_new_run_with_less_time_left_than_fresh_min_s(tmp_path):
+    cmd, env = _slice(tmp_path, "late --env point --algo td3 --frames 600 --seeds 0", FRESH_MIN_S="100000")
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert "== late: not started" in done.stdout
     assert not (tmp_path / "runs" / "late").exists()
     env["FRESH_MIN_S"] = "ten"
-    bad = subprocess.run(["bash", script, "300", str(queue)], env=env, capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "FRESH_MIN_S" in bad.stdout and "'ten'" in bad.stdout
 
 
 def test_device_slice_checkpoint_every_overrides_the_queue_line(tmp_path):
     # The queue asks for a save every chunk; CHECKPOINT_EVERY=0 leaves only the one made when the run ends (a
     # 600-frame point run is two chunks, so without the override there are two).
-    queue = tmp_path / "q.txt"
-    queue.write_text("tiny --env point --algo td3 --frames 600 --seeds 0 --checkpoint-every 1\n")
-    script = os.path.join(ROOT, "tools", "device_slice.sh")
-    env = dict(os.environ, RUNS=str(tmp_path / "runs"), CHECKPOINT_EVERY="0")
-    env.pop("OUT", None)
-    env.pop("PACK_DIR", None)
-    done = subprocess.run(["bash", script, "300", str(queue)], env=env, capture_output=True, text=True, timeout=300)
+    cmd, env = _slice(tmp_path, "tiny --env point --algo td3 --frames 600 --seeds 0 --checkpoint-every 1",
+                      CHECKPOINT_EVERY="0")
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "--checkpoint-every 1 --out" in done.stdout and "--checkpoint-every 0" in done.stdout
     run = tmp_path / "runs" / "tiny"
     assert (run / "final.json").exists()
     assert sorted(os.listdir(run / "checkpoints")) == ["2"]
     env["CHECKPOINT_EVERY"] = "-1"
-    bad = subprocess.run(["bash", script, "300", str(queue)], env=env, capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "CHECKPOINT_EVERY" in bad.stdout and "'-1'" in bad.stdout
 
 
