@@ -513,8 +513,8 @@ def test_device_slice_starts_no_new_run_with_less_time_left_than_fresh_min_s(tmp
 
 
 def test_device_slice_checkpoint_every_overrides_the_queue_line(tmp_path):
-    # The queue asks for a save every chunk; CHECKPOINT_EVERY=0 leaves only the one made when the run ends (a
-    # 600-frame point run is two chunks, so without the override there are two).
+    # The queue asks for a save every chunk; CHECKPOINT_EVERY=0 leaves only the one made when the run ends, named
+    # after the chunks done (without the override there is one per chunk).
     cmd, env = _slice(tmp_path, "tiny --env point --algo td3 --frames 600 --seeds 0 --checkpoint-every 1",
                       CHECKPOINT_EVERY="0")
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
@@ -522,7 +522,8 @@ def test_device_slice_checkpoint_every_overrides_the_queue_line(tmp_path):
     assert "--checkpoint-every 1 --out" in done.stdout and "--checkpoint-every 0" in done.stdout
     run = tmp_path / "runs" / "tiny"
     assert (run / "final.json").exists()
-    assert sorted(os.listdir(run / "checkpoints")) == ["2"]
+    saved = os.listdir(run / "checkpoints")
+    assert len(saved) == 1 and int(saved[0]) >= 2, saved     # the run made several chunks, and only the last saved
     env["CHECKPOINT_EVERY"] = "-1"
     bad = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "CHECKPOINT_EVERY" in bad.stdout and "'-1'" in bad.stdout

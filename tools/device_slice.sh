@@ -8,10 +8,12 @@
 #     config.json is still resumed). A lent machine's checkpoints stay on it, so a run cut off by the end of a
 #     session starts again next time: with S about one run's wall time, the later new runs are skipped and the
 #     rest of the device time is left to shorter work
-#   CHECKPOINT_EVERY=N (default: the queue line's --checkpoint-every): save every N chunks, 0 only when the run
-#     pauses or ends (a pause always saves). On a lent machine the periodic saves guard nothing that outlives it
-#     and cost GPU time: a replay buffer of 5 Ant Maze seeds took 1.0-3.4 s a save, 14% of session 29's TD3 run
-#     (54 saves at --checkpoint-every 4). The flag is a run setting, not part of what the run computes
+#   CHECKPOINT_EVERY=N (default: the run's own, the queue line's --checkpoint-every for a new run and the saved
+#     setting on a resume): save every N chunks, 0 only when the run pauses or ends (a pause always saves). It
+#     is a run setting, not part of what the run computes, and a resume saves it in config.json, so later
+#     resumes keep it. On a lent machine the periodic saves guard nothing that outlives it and cost GPU time:
+#     the replay buffers of 5 Ant Maze seeds took 1.0-3.4 s a save, 13% of session 29's TD3 run (53 saves at
+#     --checkpoint-every 4)
 # QUEUE_FILE: one run per line, "NAME jerl-train-flags..." (e.g. "td3-ant --env ant --algo td3 --seeds 0 1 2").
 # Each slice works down the queue: a run with RUNS/NAME/final.json is done; one with RUNS/NAME/config.json is
 # resumed; otherwise started. Each gets the time left (minus a margin for packing) as --max-wall-s, so it pauses
