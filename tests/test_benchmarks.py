@@ -507,9 +507,16 @@ def test_device_slice_starts_no_new_run_with_less_time_left_than_fresh_min_s(tmp
     assert done.returncode == 0, done.stderr
     assert "== late: not started" in done.stdout
     assert not (tmp_path / "runs" / "late").exists()
-    env["FRESH_MIN_S"] = "ten"
-    bad = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "FRESH_MIN_S" in bad.stdout and "'ten'" in bad.stdout
+    # A run's own value, by name: the default (60 s) would start it in a 300 s slice.
+    env["FRESH_MIN_S"] = "early=0 late=100000 default=0"
+    named = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+    assert named.returncode == 0, named.stderr
+    assert "== late: not started, " in named.stdout and "(100000 s)" in named.stdout
+    assert not (tmp_path / "runs" / "late").exists()
+    for bad_value in ("ten", "late=ten", "=5", "late=-5"):
+        env["FRESH_MIN_S"] = bad_value
+        bad = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+        assert bad.returncode == 2 and "FRESH_MIN_S" in bad.stdout and f"in '{bad_value}'" in bad.stdout, bad_value
 
 
 def test_device_slice_checkpoint_every_overrides_the_queue_line(tmp_path):

@@ -4,7 +4,9 @@
 #   tools/device_slice.sh BUDGET_S QUEUE_FILE [JOBS]
 #   RUNS=DIR (default runs): the run folders, kept between slices (on shared storage, or a checkout that stays)
 #   PACK_DIR=DIR (default $OUT if set, else none): where runs.tgz (every run folder without checkpoints) goes
-#   FRESH_MIN_S=S (default 60): start a new run only with at least S seconds left (a run whose folder has a
+#   FRESH_MIN_S=S or "NAME=S ... [default=S]" (default 60): start a new run only with at least S seconds left,
+#     the run's own S where its NAME is given (its expected wall time and a margin), so that one slice over a
+#     queue of long and short runs starts the first that fits (a run whose folder has a
 #     config.json is still resumed). A lent machine's checkpoints stay on it, so a run cut off by the end of a
 #     session starts again next time: with S about one run's wall time, the later new runs are skipped and the
 #     rest of the device time is left to shorter work
@@ -25,8 +27,22 @@
 # the end, so a slice cut short still brings back the metrics written so far.
 set -u
 budget=$1; queue=$2; jobs=${3:-1}
-fresh_min=${FRESH_MIN_S:-60}
-case $fresh_min in *[!0-9]*) echo "FRESH_MIN_S must be a whole number of seconds, got '$fresh_min'"; exit 2;; esac
+fresh_spec=${FRESH_MIN_S:-60}
+case $fresh_spec in *=*) ;; *) fresh_spec="default=$fresh_spec";; esac
+for pair in $fresh_spec; do
+  case $pair in
+    [!=]*=[0-9]*) case ${pair#*=} in *[!0-9]*) bad=1;; *) bad=;; esac;;
+    *) bad=1;;
+  esac
+  [ -n "$bad" ] && { echo "FRESH_MIN_S must be a whole number of seconds or NAME=SECONDS pairs (default=SECONDS" \
+    "for the rest), got '$pair' in '${FRESH_MIN_S:-}'"; exit 2; }
+done
+fresh_min_for() {  # NAME: the seconds a new run of that name needs left
+  local pair value=60
+  for pair in $fresh_spec; do [ "${pair%%=*}" = default ] && value=${pair#*=}; done
+  for pair in $fresh_spec; do [ "${pair%%=*}" = "$1" ] && value=${pair#*=}; done
+  echo $value
+}
 ckpt_every=${CHECKPOINT_EVERY-}
 case $ckpt_every in *[!0-9]*) echo "CHECKPOINT_EVERY must be a whole number of chunks (0: only at a pause or the end), got '$ckpt_every'"; exit 2;; esac
 start=$(date +%s); margin=25
@@ -49,7 +65,8 @@ one() {  # NAME FLAGS...: start, resume or skip one run
   [ $left -lt 60 ] && { echo "== $name: no time left in this slice"; return; }
   local args
   if [ -f $runs/$name/config.json ]; then args="--resume $runs/$name"
-  elif [ $left -lt $fresh_min ]; then echo "== $name: not started, ${left} s left < FRESH_MIN_S"; return
+  elif [ $left -lt $(fresh_min_for $name) ]; then
+    echo "== $name: not started, ${left} s left < FRESH_MIN_S for it ($(fresh_min_for $name) s)"; return
   else args="$* --out $runs/$name"; fi
   [ -n "$ckpt_every" ] && args="$args --checkpoint-every $ckpt_every"   # after the queue's: the last flag wins
   echo "== $name: jerl train $args --max-wall-s $left"
