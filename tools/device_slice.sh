@@ -63,10 +63,9 @@ one() {  # NAME FLAGS...: start, resume or skip one run
   [ -f $runs/$name/final.json ] && { echo "== $name: done"; return; }
   local left=$(( budget - ($(date +%s) - start) - margin ))
   [ $left -lt 60 ] && { echo "== $name: no time left in this slice"; return; }
-  local args
+  local args need=$(fresh_min_for $name)
   if [ -f $runs/$name/config.json ]; then args="--resume $runs/$name"
-  elif [ $left -lt $(fresh_min_for $name) ]; then
-    echo "== $name: not started, ${left} s left < FRESH_MIN_S for it ($(fresh_min_for $name) s)"; return
+  elif [ $left -lt $need ]; then echo "== $name: not started, ${left} s left < FRESH_MIN_S for it ($need s)"; return
   else args="$* --out $runs/$name"; fi
   [ -n "$ckpt_every" ] && args="$args --checkpoint-every $ckpt_every"   # after the queue's: the last flag wins
   echo "== $name: jerl train $args --max-wall-s $left"
