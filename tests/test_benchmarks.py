@@ -152,6 +152,42 @@ def test_queue_plan_measures_the_fill_of_a_committed_run():
     assert m["update_spread"] > 1.0
 
 
+def test_queue_plan_gen_steps_sets_a_generation_length_short_of_the_episode_limit():
+    from tools.queue_plan import plan
+    from jerl.config import Config
+    c = Config(ea=dict(pop_size=5), surrogate=dict(source="none"), num_envs=1, frames=1_000_000,
+               warmup_frames=10_000, learning_starts=5_000)
+    # As in the fill test, 495 generations after the warm-up's 10,000 steps; each now lasts 100 steps, not the
+    # episode limit of 1,000: 10,000 + 495 x 100. Generations and updates are unchanged.
+    r = plan(c, theta=1.0, episode_length=1000, fill=1 / 3, gen_steps=100)
+    assert r["generations"] == 10 + 495 and r["sequential_steps"] == 10_000 + 49_500 and r["updates"] == 990_000
+    for bad in (0, 1001):
+        with pytest.raises(ValueError, match=r"gen-steps must be in \(0, 1000\]"):
+            plan(c, theta=1.0, episode_length=1000, gen_steps=bad)
+
+
+def test_queue_plan_measures_a_minatar_generation_length_by_hand():
+    import csv
+    from tools.queue_plan import measured_fill
+    run = os.path.join(ROOT, "experiments", "results", "minatar-1m", "evorainbow-exp-breakout")
+    if not os.path.isdir(run):
+        pytest.skip("experiments/results/minatar-1m is not in this checkout")
+    # The vmapped program's generation g lasts as long as its longest seed's rollout; averaged over the
+    # generations that some seed played after its warm-up (its RL frames before them at least 5,000).
+    longest, trained, rl_before = {}, set(), {}
+    with open(os.path.join(run, "metrics.csv")) as f:
+        for row in csv.DictReader(f):
+            g = int(row["generation"])
+            longest[g] = max(longest.get(g, 0), int(row["rollout_steps"]))
+            if rl_before.get(row["seed"], 0) >= 5_000:
+                trained.add(g)
+            rl_before[row["seed"]] = int(row["rl_frames"])
+    want = sum(longest[g] for g in trained) / len(trained)
+    m = measured_fill(run)
+    assert m["steps_per_generation"] == pytest.approx(want) and 50 < want < 500   # far short of 10,000
+    assert m["rollout_steps"] == sum(longest.values()) and m["fill"] < 0.01
+
+
 def test_queue_plan_rates_by_name_with_a_bare_number_as_the_default():
     from tools.queue_plan import _by_name
     assert _by_name(["0.1", "ant=1.4"]) == {"default": 0.1, "ant": 1.4}

@@ -24,6 +24,14 @@ generation count is a lower bound where random episodes end early; its steps are
 (2026-12-22): 251-266 warm-up generations, then fill 0.66 and spread 1.25; the plan with them is 597 s, and the
 run took 932 s on an H100.
 
+Where episodes end far short of their limit, a generation is not an episode length long either: it lasts until
+its longest episode ends. MinAtar's limit is 10,000 steps, and EvoRainbow-Exp's Breakout generations (5 members,
+the RL actor and 10 greedy tests) lasted 108.9 steps on average after the warm-up. ``--gen-steps NAME|ENV=S``
+gives that length (``--measure`` prints it), and ``--fill`` and ``--gen-steps`` take a queue line's name as well as
+an env, since both differ by algorithm on the same task. With that run's fill, length, spread and the rates fitted
+to its chunk wall times (0.43 ms a step, 5,045 updates/s per seed at 3 seeds, H100), it plans at 409 s; it took
+450 s, 408 s after its first chunk (experiments/results/minatar-1m).
+
     python tools/queue_plan.py --measure experiments/results/ant-1m/evorainbow-exp-ant
     python tools/queue_plan.py tools/ant-1m.queue --ms-per-step 1.4 --updates-per-s 5300 --fill ant=0.66 --spread 1.25
 """
@@ -36,11 +44,15 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def plan(preset_config, theta: float, episode_length: int, fill: float = 1.0) -> dict:
+def plan(preset_config, theta: float, episode_length: int, fill: float = 1.0, gen_steps: float | None = None) -> dict:
     """Expected generations, sequential steps and updates of one run (see the module docstring); ``fill`` is the
-    share of the planned frames per generation that a real generation stores."""
+    share of the planned frames per generation that a real generation stores, ``gen_steps`` the sequential steps
+    a generation after the warm-up lasts where that is not the episode length (episodes that end early)."""
     if not 0.0 < fill <= 1.0:
         raise ValueError(f"fill must be in (0, 1] (the share of a generation's planned frames it stores), got {fill}")
+    if gen_steps is not None and not 0 < gen_steps <= episode_length:
+        raise ValueError(f"gen-steps must be in (0, {episode_length}] (a generation's sequential steps, at most "
+                         f"one episode of this env), got {gen_steps}")
     c, T = preset_config, episode_length
     # Persistent explorers (explore_window) play W steps per generation; the generation still lasts a whole
     # episode when it tests (every test_every-th) or when a population plays.
@@ -58,6 +70,8 @@ def plan(preset_config, theta: float, episode_length: int, fill: float = 1.0) ->
     gens = -(-(c.frames - warm) // max(int(round(per_gen * fill)), 1))
     tests = -(-gens // c.test_every) if c.num_test_episodes else 0
     steps = gens * T if N else tests * T + (gens - tests) * W
+    if gen_steps is not None:
+        steps = int(round(gens * gen_steps))
     return {"frames_per_generation": per_gen, "generations": warm_gens + gens, "warmup_generations": warm_gens,
             "sequential_steps": warm_steps + steps, "updates": max(c.frames - max(c.warmup_frames, c.learning_starts), 0)}
 
@@ -76,12 +90,14 @@ def measured_fill(run_dir: str) -> dict:
     planned = plan(config, float(hps[0].theta), ERL(config).env.spec.episode_length)["frames_per_generation"]
     per_seed, most, steps = {}, {}, {}  # per seed: generations, after warm-up (generations, frames); per generation:
     #                                     the most updates, and the most rollout steps (with and without the tests)
+    trained = set()                     # generations that some seed played after its warm-up
     with open(os.path.join(run_dir, "metrics.csv")) as f:
         for row in csv.DictReader(f):
             gens, frames, rl_frames, post = per_seed.get(row["seed"], (0, 0, 0, (0, 0)))
             stored = int(row["frames"]) - frames
             if rl_frames >= config.warmup_frames:          # this generation started after the warm-up
                 post = (post[0] + 1, post[1] + stored)
+                trained.add(int(row["generation"]))
             per_seed[row["seed"]] = (gens + 1, int(row["frames"]), int(row["rl_frames"]), post)
             g = int(row["generation"])
             most[g] = max(most.get(g, 0), int(float(row["n_updates"])))
@@ -99,7 +115,10 @@ def measured_fill(run_dir: str) -> dict:
             "update_spread": sum(most.values()) / one_seed if one_seed > 0 else float("nan"),
             # the vmapped program's sequential steps: each generation as long as its longest seed's rollout
             "rollout_steps": sum(a for a, _ in steps.values()) if steps else None,
-            "train_rollout_steps": sum(b for _, b in steps.values()) if steps else None}
+            "train_rollout_steps": sum(b for _, b in steps.values()) if steps else None,
+            # what ``plan``'s gen_steps takes: the program's sequential steps per generation after the warm-up
+            "steps_per_generation": (sum(steps[g][0] for g in trained if g in steps) / len(trained)
+                                     if steps and trained else None)}
 
 
 def _queue_runs(path):
@@ -142,23 +161,30 @@ def main():
     p.add_argument("--session-s", type=float, default=1800.0,
                    help="device time one session holds: a run's replay buffer does not outlive its machine, so a "
                         "run must finish within one")
-    p.add_argument("--fill", nargs="+", default=[], metavar="[ENV=]F",
-                   help="share of a generation's planned frames that it stores, per env (episodes that end early; "
-                        "--measure gives it); 1 where not given")
+    p.add_argument("--fill", nargs="+", default=[], metavar="[NAME|ENV=]F",
+                   help="share of a generation's planned frames that it stores, per queue line's name or per env "
+                        "(episodes that end early; --measure gives it); 1 where not given")
+    p.add_argument("--gen-steps", nargs="+", default=[], metavar="[NAME|ENV=]S",
+                   help="sequential steps a generation after the warm-up lasts, per queue line's name or per env, "
+                        "where episodes end early "
+                        "(MinAtar: a generation lasts until its longest episode ends, far short of the 10,000-step "
+                        "limit; --measure gives it); one episode length where not given")
     p.add_argument("--spread", type=float, default=1.0,
                    help="learner time multiplier for vmapped seeds that store different frames a generation "
                         "(--measure's update spread)")
     a = p.parse_args()
     if a.measure:
         print("| run | seeds | generations (of them warm-up) | frames per generation after warm-up | planned | fill "
-              "| update spread | sequential steps (without the tests) |\n|---|---|---|---|---|---|---|---|")
+              "| update spread | sequential steps (without the tests) | steps per generation after warm-up |\n"
+              "|---|---|---|---|---|---|---|---|---|")
         for d in a.measure:
             m = measured_fill(d)
             gens = ", ".join(f"{g} ({w})" for g, w in zip(m["generations"], m["warmup_generations"]))
+            fill = f"{m['fill']:.2f}" if m["fill"] >= 0.01 else f"{m['fill']:.2e}"   # MinAtar's are below 0.01
             print(f"| {d} | {m['seeds']} | {gens} | {m['frames_per_generation']:,.0f} | "
-                  f"{m['planned_frames_per_generation']:,.0f} | {m['fill']:.2f} | {m['update_spread']:.2f} | "
-                  + (f"{m['rollout_steps']:,} ({m['train_rollout_steps']:,}) |" if m["rollout_steps"] is not None
-                     else "not logged (a run from before 2026-12-22) |"))
+                  f"{m['planned_frames_per_generation']:,.0f} | {fill} | {m['update_spread']:.2f} | "
+                  + (f"{m['rollout_steps']:,} ({m['train_rollout_steps']:,}) | {m['steps_per_generation']:,.1f} |"
+                     if m["rollout_steps"] is not None else "not logged (a run from before 2026-12-22) | |"))
         return
     if not a.queue or not a.ms_per_step:
         p.error("a plan needs QUEUE and --ms-per-step (or give --measure RUN_DIR...)")
@@ -168,6 +194,7 @@ def main():
     rates = _by_name(a.updates_per_s)
     step_ms = _by_name(a.ms_per_step)
     fills = _by_name(a.fill)
+    gen_steps = _by_name(a.gen_steps)
     total = 0.0
     print(f"| run | generations | sequential steps | updates | env s | learner s | total s | x{a.overhead:g} | fits a "
           f"session ({a.session_s:,.0f} s) |\n|---|---|---|---|---|---|---|---|---|")
@@ -181,9 +208,12 @@ def main():
         config = config.override(overrides)
         T = ERL(config).env.spec.episode_length
         try:
-            r = plan(config, float(getattr(hp, "theta", 1.0)), T, fills.get(env, fills.get("default", 1.0)))
+            # a run's own measured value first (fill and generation length differ by algorithm), then its env's
+            r = plan(config, float(getattr(hp, "theta", 1.0)), T,
+                     fills.get(name, fills.get(env, fills.get("default", 1.0))),
+                     gen_steps.get(name, gen_steps.get(env, gen_steps.get("default"))))
         except ValueError as e:
-            p.error(f"--fill for {env!r}: {e}")
+            p.error(f"--fill or --gen-steps for {env!r}: {e}")
         rate = rates.get(algo, rates.get("default"))
         ms = step_ms.get(env, step_ms.get("default"))
         if ms is None:
