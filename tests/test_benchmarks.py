@@ -619,3 +619,55 @@ def test_profile_until_training_traces_a_generation_that_trains(tmp_path):
         profile("td3", "pendulum", 2, 1, 1, small, str(tmp_path), until_training=1)
     with pytest.raises(SystemExit, match="must be >= 0"):
         profile("td3", "pendulum", 2, 1, 1, small, str(tmp_path), until_training=-1)
+
+
+def _chunked_run(folder, steps, updates, wall):
+    """A run folder as jerl writes it, for tools/chunk_costs.py: config.json (chunks of 5 generations),
+    metrics.csv (two seeds; the second's steps and updates one below the first's) and a TensorBoard file whose
+    write of generation g is stamped wall[g]."""
+    from tensorboardX.proto.event_pb2 import Event
+    from tensorboardX.record_writer import RecordWriter
+    from tensorboardX.summary import scalar
+    os.makedirs(os.path.join(folder, "tb"))
+    with open(os.path.join(folder, "config.json"), "w") as f:
+        json.dump({"config": {"gens_per_chunk": 5}}, f)
+    with open(os.path.join(folder, "metrics.csv"), "w") as f:
+        f.write("run,seed,generation,rollout_steps,n_updates\n")
+        for g, (s, u) in enumerate(zip(steps, updates)):
+            f.write(f"0,0,{g},{s},{u}\n1,1,{g},{s - 1},{max(u - 1, 0)}\n")
+    w = RecordWriter(os.path.join(folder, "tb", "events.out.tfevents.1.test"))
+    for g, t in enumerate(wall):
+        w.write(Event(wall_time=t, step=g, summary=scalar("run0/generation", g)).SerializeToString())
+    w.close()
+
+
+def test_chunk_costs_recovers_the_step_update_and_generation_costs_of_its_chunks(tmp_path):
+    from tools.chunk_costs import chunk_table, fit
+    rng = np.random.default_rng(0)
+    gens = 40                                       # 8 chunks of 5; the first (compiling) is left out
+    steps = rng.integers(20, 300, gens)
+    updates = np.where(np.arange(gens) < 7, 0, rng.integers(100, 900, gens))   # a warm-up without updates
+    # Each chunk costs 0.5 ms a step, 200 us an update and 5 ms a generation, by the largest seed's counts
+    # (the first seed's here); its write comes when its last generation is done.
+    chunk_s = [0.5e-3 * steps[c:c + 5].sum() + 200e-6 * updates[c:c + 5].sum() + 5 * 5e-3 for c in range(0, gens, 5)]
+    ends = 100.0 + 30.0 + np.cumsum(chunk_s)         # 30 s of compilation before the first chunk's end
+    wall = np.repeat(ends, 5) + rng.uniform(0, 1e-3, gens)   # a chunk's generations written together
+    wall[4::5] = ends                                # the chunk's last write, which the costs are timed by
+    _chunked_run(str(tmp_path / "run"), steps, updates, wall)
+    rows = chunk_table(str(tmp_path / "run"))
+    assert len(rows) == 7 and rows[0]["steps"] == steps[5:10].sum() and rows[0]["updates"] == updates[5:10].sum()
+    r = fit(rows)
+    assert r["separable"] and r["r2"] == pytest.approx(1.0)
+    assert r["step_ms"] == pytest.approx(0.5, rel=1e-6) and r["update_us"] == pytest.approx(200, rel=1e-6)
+    assert r["generation_ms"] == pytest.approx(5, rel=1e-5) and r["updates_per_s_per_seed"] == pytest.approx(5000)
+
+
+def test_chunk_costs_says_when_every_chunk_did_the_same_work(tmp_path):
+    from tools.chunk_costs import chunk_table, fit
+    gens = 20
+    _chunked_run(str(tmp_path / "run"), [1000] * gens, [6000] * gens, np.repeat(np.arange(4) * 44.0, 5))
+    r = fit(chunk_table(str(tmp_path / "run")))
+    assert not r["separable"] and r["chunks"] == 3 and r["median_chunk_s"] == pytest.approx(44.0)
+    assert "step_ms" not in r
+    with pytest.raises(ValueError, match="at least 3"):
+        fit(chunk_table(str(tmp_path / "run"))[:2])

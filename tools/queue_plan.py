@@ -24,13 +24,13 @@ generation count is a lower bound where random episodes end early; its steps are
 (2026-12-22): 251-266 warm-up generations, then fill 0.66 and spread 1.25; the plan with them is 597 s, and the
 run took 932 s on an H100.
 
-Where episodes end far short of their limit, a generation is not an episode length long either: it lasts until
-its longest episode ends. MinAtar's limit is 10,000 steps, and EvoRainbow-Exp's Breakout generations (5 members,
-the RL actor and 10 greedy tests) lasted 108.9 steps on average after the warm-up. ``--gen-steps NAME|ENV=S``
-gives that length (``--measure`` prints it), and ``--fill`` and ``--gen-steps`` take a queue line's name as well as
-an env, since both differ by algorithm on the same task. With that run's fill, length, spread and the rates fitted
-to its chunk wall times (0.43 ms a step, 5,045 updates/s per seed at 3 seeds, H100), it plans at 409 s; it took
-450 s, 408 s after its first chunk (experiments/results/minatar-1m).
+Where episodes end far short of their limit, a generation is not an episode length long either: it lasts until its
+longest episode ends. MinAtar's limit is 10,000 steps, and EvoRainbow-Exp's Breakout generations (5 members, the
+RL actor, 10 greedy tests each of the champion and the RL actor) lasted 108.9 steps on average after the warm-up.
+``--gen-steps NAME|ENV=S`` gives that length (``--measure`` prints it), and ``--fill`` and ``--gen-steps`` take a
+queue line's name as well as an env, since both differ by algorithm on the same task. With that run's fill,
+length, spread and the rates fitted to its chunk wall times (0.43 ms a step, 5,045 updates/s per seed at 3 seeds,
+H100), it plans at 409 s; it took 450 s, 408 s after its first chunk (experiments/results/minatar-1m).
 
     python tools/queue_plan.py --measure experiments/results/ant-1m/evorainbow-exp-ant
     python tools/queue_plan.py tools/ant-1m.queue --ms-per-step 1.4 --updates-per-s 5300 --fill ant=0.66 --spread 1.25

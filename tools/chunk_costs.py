@@ -1,0 +1,122 @@
+"""What a finished run's time went on, from its own files: the env step, the update and the generation's own work.
+
+    python tools/chunk_costs.py RUN_DIR [--out costs.json]
+
+A run writes its TensorBoard file once per chunk (``gens_per_chunk`` generations, one jitted call), so the wall
+times of those writes give each chunk's cost. metrics.csv gives what each chunk did: per generation, the rollout's
+sequential steps and the updates, each the largest over the vmapped seeds, since the program waits for the seed
+with the most. A least-squares fit over the chunks after the first (which compiles)
+
+    chunk seconds = steps x (a step) + updates x (an update) + generations x (a generation's own work)
+
+gives the three costs on the card the run was made on, with R^2. Where every chunk did the same work (Ant Maze's
+EvoRainbow-Exp: 10 generations of 1,000 steps and 6,000 updates each) the three cannot be told apart; the fit then
+says so and gives the chunks' median time alone. A chunk that also saved a checkpoint or ran the final test is
+slower; the largest residual shows how much.
+
+The TensorBoard file is not landed with the results (it can be large); run this on the copy that came back from the
+device machine, before landing. Session 30 (H100): EvoRainbow-Exp on Breakout, 384 chunks, R^2 0.9995: 0.43 ms a
+step, 198 us an update (5,045 updates/s per seed at 3 seeds), 6.6 ms a generation.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import json
+import os
+import struct
+
+import numpy as np
+
+
+def generation_wall_times(tb_dir: str, run: int = 0) -> dict[int, float]:
+    """Generation number -> wall time of the write that logged it (run ``run``'s ``generation`` scalar)."""
+    from tensorboardX.proto.event_pb2 import Event
+    files = sorted(glob.glob(os.path.join(tb_dir, "events.out.tfevents.*")))
+    if not files:
+        raise FileNotFoundError(f"{tb_dir}: no TensorBoard event file (the run was made with --no-tensorboard?)")
+    tag, out = f"run{run}/generation", {}
+    for path in files:                     # a resumed run writes one file per call, in time order
+        data, i = open(path, "rb").read(), 0
+        while i + 12 <= len(data):         # TFRecord: length (8 bytes), its CRC (4), the record, its CRC (4)
+            (n,) = struct.unpack("<Q", data[i:i + 8])
+            event = Event.FromString(data[i + 12:i + 12 + n])
+            i += 12 + n + 4
+            for v in event.summary.value:
+                if v.tag == tag:
+                    out[int(round(v.simple_value))] = event.wall_time
+    return out
+
+
+def chunk_table(run_dir: str, gens_per_chunk: int | None = None) -> list[dict]:
+    """One row per whole chunk after the first: its seconds, sequential steps, updates and generations."""
+    if gens_per_chunk is None:
+        gens_per_chunk = int(json.load(open(os.path.join(run_dir, "config.json")))["config"]["gens_per_chunk"])
+    steps, updates = {}, {}
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        for row in csv.DictReader(f):
+            g = int(row["generation"])
+            steps[g] = max(steps.get(g, 0), int(row["rollout_steps"]))
+            updates[g] = max(updates.get(g, 0), int(float(row["n_updates"])))
+    wall = generation_wall_times(os.path.join(run_dir, "tb"))
+    rows, k = [], 1
+    while True:
+        gens = range(k * gens_per_chunk, (k + 1) * gens_per_chunk)
+        last, before = gens[-1], gens[0] - 1
+        if last not in wall or before not in wall:
+            break
+        rows.append({"seconds": wall[last] - wall[before], "steps": sum(steps.get(g, 0) for g in gens),
+                     "updates": sum(updates.get(g, 0) for g in gens), "generations": len(gens)})
+        k += 1
+    return rows
+
+
+def fit(rows: list[dict]) -> dict:
+    """Least squares of the chunks' seconds on their steps, updates and generations."""
+    if len(rows) < 3:
+        raise ValueError(f"{len(rows)} whole chunks after the first: a fit of three costs needs at least 3")
+    X = np.array([[r["steps"], r["updates"], r["generations"]] for r in rows], float)
+    y = np.array([r["seconds"] for r in rows], float)
+    out = {"chunks": len(rows), "median_chunk_s": float(np.median(y)), "steps_per_chunk": float(np.median(X[:, 0])),
+           "updates_per_chunk": float(np.median(X[:, 1]))}
+    # columns scaled to one, so that the rank test does not depend on their units
+    scale = np.abs(X).max(axis=0)
+    scale[scale == 0] = 1.0
+    coef, _, rank, _ = np.linalg.lstsq(X / scale, y, rcond=None)
+    if rank < 3:
+        out["separable"] = False
+        return out
+    coef = coef / scale
+    residual = y - X @ coef
+    out.update(separable=True, step_ms=coef[0] * 1e3, update_us=coef[1] * 1e6, generation_ms=coef[2] * 1e3,
+               r2=float(1 - (residual ** 2).sum() / ((y - y.mean()) ** 2).sum()),
+               largest_residual_s=float(np.abs(residual).max()),
+               updates_per_s_per_seed=float(1 / coef[1]) if coef[1] > 0 else float("nan"))
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run_dir")
+    p.add_argument("--gens-per-chunk", type=int, help="default: the run's own, from its config.json")
+    p.add_argument("--out", help="also write the result as JSON here")
+    a = p.parse_args(argv)
+    result = {"run": a.run_dir, **fit(chunk_table(a.run_dir, a.gens_per_chunk))}
+    print("| run | chunks | median chunk | a step | an update (per seed/s) | a generation | R^2 | largest residual |")
+    print("|---|---|---|---|---|---|---|---|")
+    if result["separable"]:
+        print(f"| {a.run_dir} | {result['chunks']} | {result['median_chunk_s']:.2f} s | {result['step_ms']:.3f} ms | "
+              f"{result['update_us']:.1f} us ({result['updates_per_s_per_seed']:,.0f}) | "
+              f"{result['generation_ms']:.2f} ms | {result['r2']:.4f} | {result['largest_residual_s']:.2f} s |")
+    else:
+        print(f"| {a.run_dir} | {result['chunks']} | {result['median_chunk_s']:.2f} s | every chunk did the same work "
+              f"({result['steps_per_chunk']:,.0f} steps, {result['updates_per_chunk']:,.0f} updates): not separable "
+              "| | | | |")
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
