@@ -671,3 +671,29 @@ def test_chunk_costs_says_when_every_chunk_did_the_same_work(tmp_path):
     assert "step_ms" not in r
     with pytest.raises(ValueError, match="at least 3"):
         fit(chunk_table(str(tmp_path / "run"))[:2])
+
+
+def test_device_call_starts_a_slice_waits_for_it_and_packs_its_runs(tmp_path):
+    import tarfile
+    queue = tmp_path / "q.txt"
+    queue.write_text("tiny --env point --algo td3 --frames 600 --seeds 0\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    env = dict(os.environ, RUNS=str(tmp_path / "runs"), OUT=str(out), WAIT_S="280")
+    env.pop("PACK_DIR", None)
+    script = os.path.join(ROOT, "tools", "device_call.sh")
+    done = subprocess.run(["bash", script, "start", "500", str(queue)], env=env, capture_output=True, text=True,
+                          timeout=400)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "(the slice has ended)" in done.stdout and "== tiny:" in done.stdout
+    with tarfile.open(out / "runs.tgz") as tar:
+        names = tar.getnames()
+    assert "runs/tiny/final.json" in names and not any("checkpoints" in n for n in names)
+    # the run was saved once, at its end (CHECKPOINT_EVERY defaults to 0 here)
+    assert len(os.listdir(tmp_path / "runs" / "tiny" / "checkpoints")) == 1
+    again = subprocess.run(["bash", script, "wait"], env=env, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and "no slice is running" in again.stdout
+    for args, says in ((["start", "ten", str(queue)], "BUDGET_S must be"), (["start", "100", str(queue)], "no time"),
+                       (["start", "500", str(tmp_path / "none")], "does not exist"), (["go"], "usage")):
+        bad = subprocess.run(["bash", script, *args], env=env, capture_output=True, text=True, timeout=60)
+        assert bad.returncode == 2 and says in bad.stdout, args
