@@ -697,3 +697,25 @@ def test_device_call_starts_a_slice_waits_for_it_and_packs_its_runs(tmp_path):
                        (["start", "500", str(tmp_path / "none")], "does not exist"), (["go"], "usage")):
         bad = subprocess.run(["bash", script, *args], env=env, capture_output=True, text=True, timeout=60)
         assert bad.returncode == 2 and says in bad.stdout, args
+
+
+def test_land_runs_lands_the_chunk_costs_fitted_from_the_tensorboard_file_left_behind(tmp_path, capsys):
+    import tarfile
+    from tools.land_runs import land
+    rng = np.random.default_rng(1)
+    gens = 30                                # 6 chunks of 5, 5 of them timed
+    steps, updates = rng.integers(20, 300, gens), rng.integers(0, 500, gens)
+    ends = np.cumsum([1e-3 * steps[c:c + 5].sum() + 1e-4 * updates[c:c + 5].sum() + 0.01 for c in range(0, gens, 5)])
+    _chunked_run(str(tmp_path / "runs" / "timed"), steps, updates, np.repeat(ends, 5))
+    _chunked_run(str(tmp_path / "runs" / "short"), steps[:10], updates[:10], np.repeat(ends[:2], 5))
+    for name in ("timed", "short"):
+        (tmp_path / "runs" / name / "final.json").write_text("{}")
+    with tarfile.open(tmp_path / "runs.tgz", "w:gz") as tar:
+        tar.add(tmp_path / "runs", arcname="runs")
+    assert land(str(tmp_path / "runs.tgz"), str(tmp_path / "results")) == ["short", "timed"]
+    costs = json.loads((tmp_path / "results" / "timed" / "chunk_costs.json").read_text())
+    assert costs["separable"] and costs["step_ms"] == pytest.approx(1.0) and costs["generation_ms"] == pytest.approx(2.0)
+    assert not (tmp_path / "results" / "timed" / "tb").exists()
+    # one chunk after the first is too few to fit: the run lands without them, and the script says why
+    assert not (tmp_path / "results" / "short" / "chunk_costs.json").exists()
+    assert "no chunk costs for short: 1 whole chunks" in capsys.readouterr().out

@@ -3,8 +3,9 @@
     python tools/land_runs.py runs.tgz experiments/results/FAMILY [NAME ...]
 
 Each run folder in the tarball (a folder with a config.json) that has finished (its final.json is there) has its
-results copied to DEST/NAME/: config.json, metrics.csv, final.json, calls.json and, for maze runs, visits.npy.
-Checkpoints, TensorBoard files and the compilation cache stay behind. An unfinished run is named and skipped. A run
+results copied to DEST/NAME/: config.json, metrics.csv, final.json, calls.json, for maze runs visits.npy, and
+chunk_costs.json: the run's step, update and generation costs fitted to its TensorBoard file's chunk wall times
+(tools/chunk_costs.py), since that file stays behind with the checkpoints and the compilation cache. An unfinished run is named and skipped. A run
 already landed with other contents is not overwritten (nothing written is lost): the script names the file and
 stops before copying anything, unless --replace is given. NAMEs pick runs; without them every finished run lands.
 """
@@ -18,7 +19,23 @@ import sys
 import tarfile
 import tempfile
 
-RESULTS = ("config.json", "metrics.csv", "final.json", "calls.json", "visits.npy")
+RESULTS = ("config.json", "metrics.csv", "final.json", "calls.json", "visits.npy", "chunk_costs.json")
+
+
+def write_chunk_costs(name: str, folder: str) -> None:
+    """folder/chunk_costs.json from the run's TensorBoard file, if it has one; says why when it cannot."""
+    import json
+    if not os.path.isdir(os.path.join(folder, "tb")):
+        return
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from chunk_costs import chunk_table, fit
+    try:
+        costs = {"run": name, **fit(chunk_table(folder))}
+    except (ValueError, KeyError, FileNotFoundError) as e:
+        print(f"no chunk costs for {name}: {e}")
+        return
+    with open(os.path.join(folder, "chunk_costs.json"), "w") as f:
+        json.dump(costs, f, indent=1, sort_keys=True)
 
 
 def run_folders(root: str) -> dict[str, str]:
@@ -50,6 +67,7 @@ def land(tarball: str, dest: str, names: list[str] | None = None, replace: bool 
             if not os.path.exists(os.path.join(folder, "final.json")):
                 print(f"skipped {name}: not finished (no final.json)")
                 continue
+            write_chunk_costs(name, folder)
             for f in RESULTS:
                 src, dst = os.path.join(folder, f), os.path.join(dest, name, f)
                 if not os.path.exists(src):
