@@ -714,7 +714,8 @@ def test_land_runs_lands_the_chunk_costs_fitted_from_the_tensorboard_file_left_b
         tar.add(tmp_path / "runs", arcname="runs")
     assert land(str(tmp_path / "runs.tgz"), str(tmp_path / "results")) == ["short", "timed"]
     costs = json.loads((tmp_path / "results" / "timed" / "chunk_costs.json").read_text())
-    assert costs["separable"] and costs["step_ms"] == pytest.approx(1.0) and costs["generation_ms"] == pytest.approx(2.0)
+    assert costs["separable"] and costs["step_ms"] == pytest.approx(1.0)
+    assert costs["generation_ms"] == pytest.approx(2.0)
     assert not (tmp_path / "results" / "timed" / "tb").exists()
     # one chunk after the first is too few to fit: the run lands without them, and the script says why
     assert not (tmp_path / "results" / "short" / "chunk_costs.json").exists()

@@ -5,30 +5,32 @@
 Each run folder in the tarball (a folder with a config.json) that has finished (its final.json is there) has its
 results copied to DEST/NAME/: config.json, metrics.csv, final.json, calls.json, for maze runs visits.npy, and
 chunk_costs.json: the run's step, update and generation costs fitted to its TensorBoard file's chunk wall times
-(tools/chunk_costs.py), since that file stays behind with the checkpoints and the compilation cache. An unfinished run is named and skipped. A run
-already landed with other contents is not overwritten (nothing written is lost): the script names the file and
-stops before copying anything, unless --replace is given. NAMEs pick runs; without them every finished run lands.
+(tools/chunk_costs.py), since that file stays behind with the checkpoints and the compilation cache. An unfinished
+run is named and skipped. A run already landed with other contents is not overwritten (nothing written is lost): the
+script names the file and stops before copying anything, unless --replace is given. NAMEs pick runs; without them
+every finished run lands.
 """
 from __future__ import annotations
 
 import argparse
 import filecmp
+import json
 import os
 import shutil
 import sys
 import tarfile
 import tempfile
 
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from tools.chunk_costs import chunk_table, fit  # noqa: E402
+
 RESULTS = ("config.json", "metrics.csv", "final.json", "calls.json", "visits.npy", "chunk_costs.json")
 
 
 def write_chunk_costs(name: str, folder: str) -> None:
     """folder/chunk_costs.json from the run's TensorBoard file, if it has one; says why when it cannot."""
-    import json
     if not os.path.isdir(os.path.join(folder, "tb")):
         return
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from chunk_costs import chunk_table, fit
     try:
         costs = {"run": name, **fit(chunk_table(folder))}
     except (ValueError, KeyError, FileNotFoundError) as e:

@@ -94,12 +94,11 @@ def measured_fill(run_dir: str) -> dict:
     with open(os.path.join(run_dir, "metrics.csv")) as f:
         for row in csv.DictReader(f):
             gens, frames, rl_frames, post = per_seed.get(row["seed"], (0, 0, 0, (0, 0)))
-            stored = int(row["frames"]) - frames
+            stored, g = int(row["frames"]) - frames, int(row["generation"])
             if rl_frames >= config.warmup_frames:          # this generation started after the warm-up
                 post = (post[0] + 1, post[1] + stored)
-                trained.add(int(row["generation"]))
+                trained.add(g)
             per_seed[row["seed"]] = (gens + 1, int(row["frames"]), int(row["rl_frames"]), post)
-            g = int(row["generation"])
             most[g] = max(most.get(g, 0), int(float(row["n_updates"])))
             if "rollout_steps" in row:     # logged since 2026-12-22: the loop's trips, with and without the tests
                 top = steps.get(g, (0, 0))
