@@ -49,16 +49,30 @@ def generation_wall_times(tb_dir: str, run: int = 0) -> dict[int, float]:
     return out
 
 
+def generation_maxima(run_dir: str) -> dict[int, dict]:
+    """Per generation, what the vmapped program waited for: the most updates and rollout steps over its seeds.
+
+    ``rollout_steps`` (the loop's trips, tests included) and ``train_rollout_steps`` (without them) are logged since
+    2026-12-22; in an older metrics.csv they are None."""
+    most: dict[int, dict] = {}
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        for row in csv.DictReader(f):
+            m = most.setdefault(int(row["generation"]),
+                                {"n_updates": 0, "rollout_steps": None, "train_rollout_steps": None})
+            m["n_updates"] = max(m["n_updates"], int(float(row["n_updates"])))
+            for key in ("rollout_steps", "train_rollout_steps"):
+                if row.get(key) not in (None, ""):
+                    m[key] = max(m[key] or 0, int(row[key]))
+    return most
+
+
 def chunk_table(run_dir: str, gens_per_chunk: int | None = None) -> list[dict]:
     """One row per whole chunk after the first: its seconds, sequential steps, updates and generations."""
     if gens_per_chunk is None:
         gens_per_chunk = int(json.load(open(os.path.join(run_dir, "config.json")))["config"]["gens_per_chunk"])
-    steps, updates = {}, {}
-    with open(os.path.join(run_dir, "metrics.csv")) as f:
-        for row in csv.DictReader(f):
-            g = int(row["generation"])
-            steps[g] = max(steps.get(g, 0), int(row["rollout_steps"]))
-            updates[g] = max(updates.get(g, 0), int(float(row["n_updates"])))
+    most = generation_maxima(run_dir)
+    steps = {g: m["rollout_steps"] for g, m in most.items()}
+    updates = {g: m["n_updates"] for g, m in most.items()}
     wall = generation_wall_times(os.path.join(run_dir, "tb"))
     rows, k = [], 1
     while True:

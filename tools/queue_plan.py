@@ -86,11 +86,11 @@ def measured_fill(run_dir: str) -> dict:
 
     from jerl.algorithm import ERL
     from jerl.train import load_run
+    from tools.chunk_costs import generation_maxima
     config, hps, _ = load_run(run_dir)
     planned = plan(config, float(hps[0].theta), ERL(config).env.spec.episode_length)["frames_per_generation"]
-    per_seed, most, steps = {}, {}, {}  # per seed: generations, after warm-up (generations, frames); per generation:
-    #                                     the most updates, and the most rollout steps (with and without the tests)
-    trained = set()                     # generations that some seed played after its warm-up
+    per_seed = {}   # per seed: generations, frames, RL frames, after the warm-up (generations, frames)
+    trained = set()  # generations that some seed played after its warm-up
     with open(os.path.join(run_dir, "metrics.csv")) as f:
         for row in csv.DictReader(f):
             gens, frames, rl_frames, post = per_seed.get(row["seed"], (0, 0, 0, (0, 0)))
@@ -99,10 +99,9 @@ def measured_fill(run_dir: str) -> dict:
                 post = (post[0] + 1, post[1] + stored)
                 trained.add(g)
             per_seed[row["seed"]] = (gens + 1, int(row["frames"]), int(row["rl_frames"]), post)
-            most[g] = max(most.get(g, 0), int(float(row["n_updates"])))
-            if "rollout_steps" in row:     # logged since 2026-12-22: the loop's trips, with and without the tests
-                top = steps.get(g, (0, 0))
-                steps[g] = (max(top[0], int(row["rollout_steps"])), max(top[1], int(row["train_rollout_steps"])))
+    most = generation_maxima(run_dir)  # per generation, the most updates and rollout steps over the seeds
+    steps = {g: (m["rollout_steps"], m["train_rollout_steps"]) for g, m in most.items()
+             if m["rollout_steps"] is not None}
     if not per_seed or not any(post[0] for *_, post in per_seed.values()):
         raise ValueError(f"{run_dir}/metrics.csv has no generation after the RL warm-up yet")
     played = [post for *_, post in per_seed.values() if post[0]]
@@ -111,7 +110,7 @@ def measured_fill(run_dir: str) -> dict:
     return {"run": run_dir, "seeds": len(per_seed), "generations": [v[0] for v in per_seed.values()],
             "warmup_generations": [v[0] - v[3][0] for v in per_seed.values()],
             "frames_per_generation": per_gen, "planned_frames_per_generation": planned, "fill": per_gen / planned,
-            "update_spread": sum(most.values()) / one_seed if one_seed > 0 else float("nan"),
+            "update_spread": sum(m["n_updates"] for m in most.values()) / one_seed if one_seed > 0 else float("nan"),
             # the vmapped program's sequential steps: each generation as long as its longest seed's rollout
             "rollout_steps": sum(a for a, _ in steps.values()) if steps else None,
             "train_rollout_steps": sum(b for _, b in steps.values()) if steps else None,
