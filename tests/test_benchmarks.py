@@ -689,6 +689,7 @@ def test_device_call_starts_a_slice_waits_for_it_and_packs_its_runs(tmp_path):
     with tarfile.open(out / "runs.tgz") as tar:
         names = tar.getnames()
     assert "runs/tiny/final.json" in names and not any("checkpoints" in n for n in names)
+    assert not (tmp_path / "runs.tgz").exists()   # only the call packs; the slice it started packs nothing
     # the run was saved once, at its end (CHECKPOINT_EVERY defaults to 0 here)
     assert len(os.listdir(tmp_path / "runs" / "tiny" / "checkpoints")) == 1
     again = subprocess.run(["bash", script, "wait"], env=env, capture_output=True, text=True, timeout=60)

@@ -30,7 +30,8 @@ case $mode in
     [ "$slice" -gt 0 ] || { echo "BUDGET_S $2 leaves no time for a slice (it needs more than 170 s)"; exit 2; }
     mkdir -p "$runs"
     echo "slice of $slice s over $3:"; cat "$3"
-    CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-0} PACK_DIR=$(dirname "$runs") RUNS=$runs \
+    # PACK_DIR empty: the slice packs nothing itself (a call's $OUT is gone once it returns); each call packs below
+    CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-0} PACK_DIR= RUNS=$runs \
       setsid nohup bash "$here/device_slice.sh" "$slice" "$3" > "$log" 2>&1 < /dev/null &
     echo $! > "$pidfile"
     sleep 2;;

@@ -3,7 +3,8 @@
 # limit, or a lent machine's per-command limit. Run it once per slice; each slice goes on where the last stopped.
 #   tools/device_slice.sh BUDGET_S QUEUE_FILE [JOBS]
 #   RUNS=DIR (default runs): the run folders, kept between slices (on shared storage, or a checkout that stays)
-#   PACK_DIR=DIR (default $OUT if set, else none): where runs.tgz (every run folder without checkpoints) goes
+#   PACK_DIR=DIR (default $OUT if set, else none; set and empty: none): where runs.tgz (every run folder without
+#     checkpoints) goes
 #   FRESH_MIN_S=S or "NAME=S ... [default=S]" (default 60): start a new run only with at least S seconds left,
 #     the run's own S where its NAME is given (its expected wall time and a margin), so that one slice over a
 #     queue of long and short runs starts the first that fits (a run whose folder has a
@@ -46,7 +47,7 @@ fresh_min_for() {  # NAME: the seconds a new run of that name needs left
 ckpt_every=${CHECKPOINT_EVERY-}
 case $ckpt_every in *[!0-9]*) echo "CHECKPOINT_EVERY must be a whole number of chunks (0: only at a pause or the end), got '$ckpt_every'"; exit 2;; esac
 start=$(date +%s); margin=25
-runs=${RUNS:-runs}; pack_dir=${PACK_DIR:-${OUT:-}}
+runs=${RUNS:-runs}; pack_dir=${PACK_DIR-${OUT:-}}
 mkdir -p "$runs"; runs=$(cd "$runs" && pwd)
 export JAX_COMPILATION_CACHE_DIR=$runs/jax-cache PYTHONUNBUFFERED=1
 [ "$jobs" -gt 1 ] && export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $jobs, 3))")
