@@ -1,0 +1,59 @@
+"""experiments/greedy_tests.py: a run's greedy tests per seed and over spans of frames, against a metrics.csv by hand."""
+import os
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from experiments.greedy_tests import main, parse_frames, per_seed, read_tests, report, spans  # noqa: E402
+
+# Two seeds; the RL actor tested at 100, 250 and 400 frames (seed 1 skips 250), the champion once, and a row
+# without a test (nan) that must be skipped.
+CSV = """run,seed,frames,generation,rl_test_return,rl_test_distance,rl_test_success,champion_test_return
+0,0,100,0,-9.0,9.0,0.0,nan
+1,1,100,0,-7.0,7.0,0.0,-8.0
+0,0,250,1,-5.0,5.0,0.0,nan
+0,0,300,2,nan,nan,nan,nan
+0,0,400,3,-6.0,0.5,1.0,nan
+1,1,400,3,-3.0,3.0,0.0,nan
+"""
+
+
+@pytest.fixture
+def run_dir(tmp_path):
+    (tmp_path / "metrics.csv").write_text(CSV)
+    return str(tmp_path)
+
+
+def test_per_seed_figures_and_span_means_by_hand(run_dir):
+    tests = read_tests(run_dir)
+    assert sorted(tests) == ["champion", "rl"] and list(tests["champion"]) == [1]
+    rl = per_seed(tests["rl"], under=6.0)
+    assert rl[0] == {"seed": 0, "tests": 3, "first": -9.0, "best": -5.0, "last": -6.0, "last_frames": 400,
+                     "successes": 1, "closest": 0.5, "first_under": 250}
+    assert rl[1]["tests"] == 2 and rl[1]["first_under"] == 400 and rl[1]["successes"] == 0
+    # (0, 200]: seed 0 -9, seed 1 -7 -> -8; (200, 400]: seed 0 mean(-5, -6) = -5.5, seed 1 -3 -> -4.25
+    (early, late) = spans(tests["rl"], [0, 200, 400])
+    assert (early["seeds"], early["return"], early["distance"]) == (2, -8.0, 8.0)
+    assert late["return"] == pytest.approx(-4.25) and late["distance"] == pytest.approx((2.75 + 3.0) / 2)
+    text = report(run_dir, [0, 200, 400], under=6.0)
+    assert "| 0 | 3 | -9.0 | -5.0 | -6.0 (400) | 1 | 0.50 | 250 |" in text
+    assert "| 200-400 | 2 | -4.2 | 2.88 |" in text and "champion's tests" in text
+
+
+def test_a_task_without_distances_leaves_their_columns_out(tmp_path):
+    (tmp_path / "metrics.csv").write_text("run,seed,frames,rl_test_return\n0,0,10,1.0\n0,0,20,3.0\n")
+    text = report(str(tmp_path), [0, 10, 20], under=5.0)
+    assert "closest" not in text and "distance" not in text and "| 0 | 2 | 1.0 | 3.0 | 3.0 (20) |" in text
+
+
+def test_frames_suffixes_and_bad_input_named(run_dir, capsys):
+    assert [parse_frames(x) for x in ("0", "100k", "1M", "1.5m", "864K")] == [0, 100_000, 1_000_000, 1_500_000,
+                                                                                864_000]
+    with pytest.raises(ValueError, match="frames '1q': expected a whole number"):
+        parse_frames("1q")
+    with pytest.raises(SystemExit):
+        main([run_dir, "--spans", "200", "100"])
+    assert "the edges must increase" in capsys.readouterr().err
