@@ -71,6 +71,8 @@ def chunk_table(run_dir: str, gens_per_chunk: int | None = None) -> list[dict]:
     if gens_per_chunk is None:
         gens_per_chunk = int(json.load(open(os.path.join(run_dir, "config.json")))["config"]["gens_per_chunk"])
     most = generation_maxima(run_dir)
+    if any(m["rollout_steps"] is None for m in most.values()):
+        raise KeyError(f"{run_dir}/metrics.csv has no rollout_steps (logged since 2026-12-22)")
     steps = {g: m["rollout_steps"] for g, m in most.items()}
     updates = {g: m["n_updates"] for g, m in most.items()}
     wall = generation_wall_times(os.path.join(run_dir, "tb"))
