@@ -3,11 +3,12 @@
     python experiments/greedy_tests.py experiments/results/ant-maze-1m/sac-8-ant-maze --spans 0 100k 200k 400k 1M \
         --under 7
 
-Reads RUN_DIR/metrics.csv and, for the RL actor (``rl_test_*``) and the champion (``champion_test_*``) where the
-run tested it, prints per seed: how many tests, the first, the best and the last return, how many tests succeeded
-and the closest final distance to the goal (goal-reaching tasks log them), and with ``--under D`` the frames of the
-first test that ended under D metres from the goal. Then, per span (a, b] of frames, the seed mean of each seed's
-mean test return (and distance) in that span: the curve in a few numbers. Frames take k and M suffixes.
+Reads RUN_DIR/metrics.csv (a landed run's metrics.csv.gz) and, for the RL actor (``rl_test_*``) and the champion
+(``champion_test_*``) where the run tested it, prints per seed: how many tests, the first, the best and the last
+return, how many tests succeeded and the closest final distance to the goal (goal-reaching tasks log them), and with
+``--under D`` the frames of the first test that ended under D metres from the goal. Then, per span (a, b] of
+frames, the seed mean of each seed's mean test return (and distance) in that span: the curve in a few numbers.
+Frames take k and M suffixes.
 """
 from __future__ import annotations
 
@@ -16,6 +17,11 @@ import csv
 import math
 import os
 import re
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from jerl.logger import metrics_file, open_metrics  # noqa: E402
 
 WHO = ("rl", "champion")
 
@@ -30,7 +36,7 @@ def parse_frames(text: str) -> int:
 def read_tests(run_dir: str) -> dict[str, dict[int, list[dict]]]:
     """{who: {seed: [{"frames", "return", "distance", "success"}, ...] in order}} for the tested policies."""
     tests: dict[str, dict[int, list[dict]]] = {}
-    with open(os.path.join(run_dir, "metrics.csv")) as f:
+    with open_metrics(run_dir) as f:
         for row in csv.DictReader(f):
             for who in WHO:
                 value = row.get(f"{who}_test_return", "")
@@ -78,7 +84,7 @@ def spans(tests: dict[int, list[dict]], edges: list[int]) -> list[dict]:
 def report(run_dir: str, edges: list[int], under: float | None = None) -> str:
     tests = read_tests(run_dir)
     if not tests:
-        raise ValueError(f"{run_dir}/metrics.csv has no greedy test yet")
+        raise ValueError(f"{metrics_file(run_dir)} has no greedy test yet")
     lines = []
     for who in WHO:
         if who not in tests:

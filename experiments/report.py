@@ -3,7 +3,8 @@ and area under the curve (seed-mean curve, 95% bootstrap band), both normalised 
 
     python experiments/report.py experiments/results/locomotion --frames 1000000
 
-Reads every run folder under RESULTS (any depth) that holds config.json and metrics.csv; groups them by task.
+Reads every run folder under RESULTS (any depth) that holds config.json and metrics.csv (or, landed,
+metrics.csv.gz); groups them by task.
 Folders of one algorithm with the same config and different seeds (a run split by ``--seeds`` over sessions or
 machines) are scored as one run; folders that differ in config or share a seed are scored apart.
 Writes RESULTS/scores.json (per task, per algorithm: final, AUC, normalised values, per-seed finals, the curve),
@@ -24,7 +25,7 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from jerl import scores  # noqa: E402
-from jerl.logger import write_json  # noqa: E402
+from jerl.logger import metrics_file, write_json  # noqa: E402
 
 # Tasks the paper ranks by final value rather than area (its Appendix C: "for the Maze tasks, we use the final
 # performance since we find the area can not capture the final performance").
@@ -38,7 +39,7 @@ def find_runs(root: str) -> dict[str, dict[str, list[str]]]:
     found: dict[str, dict[str, list[str]]] = {}
     groups: dict[str, list[tuple[str, str, set]]] = {}     # task: [(name, what the run computes, its seeds)]
     for d, _, files in sorted(os.walk(root)):
-        if "config.json" in files and "metrics.csv" in files:
+        if "config.json" in files and metrics_file(d) is not None:
             with open(os.path.join(d, "config.json")) as f:
                 saved = json.load(f)
             cfg, seeds, hps = saved["config"], set(saved.get("seeds") or []), saved.get("hparams") or []
@@ -66,7 +67,7 @@ def report(root: str, frames: float, metric: str = "best", plot: bool = True, qu
     runs = find_runs(root)
     suffix = "" if quantity == "return" else f"-{quantity}"
     if not runs:
-        raise FileNotFoundError(f"no run folders (config.json + metrics.csv) under {root}")
+        raise FileNotFoundError(f"no run folders (config.json + metrics.csv or metrics.csv.gz) under {root}")
     out, rows = {}, []
     for task, algos in sorted(runs.items()):
         s = scores.summarise(algos, frames, metric, use_auc=task not in FINAL_ONLY, quantity=quantity)

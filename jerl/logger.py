@@ -2,11 +2,13 @@
 TensorBoard events under ``tb/`` and ``final.json``. Rows are written whole and flushed, so a killed run never
 leaves a torn row; JSON files are written to a temporary name and renamed. A write that fails (a full disk)
 raises an ``OSError`` whose message names the file and what could not be written, and leaves the files as they
-were before it: metrics.csv is cut back to its last whole row, a JSON file keeps its previous version."""
+were before it: metrics.csv is cut back to its last whole row, a JSON file keeps its previous version.
+Landed results (tools/land_runs.py) keep metrics.csv gzipped as metrics.csv.gz; ``open_metrics`` reads either."""
 from __future__ import annotations
 
 import contextlib
 import csv
+import gzip
 import json
 import math
 import os
@@ -45,6 +47,27 @@ def _jsonable(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
     raise TypeError(f"cannot write {type(x).__name__} to JSON")
+
+
+def metrics_file(run_dir: str) -> str | None:
+    """The run folder's metrics.csv (a live run's), else its metrics.csv.gz (a landed run's), else None."""
+    plain, packed = os.path.join(run_dir, "metrics.csv"), os.path.join(run_dir, "metrics.csv.gz")
+    if os.path.exists(plain) and os.path.exists(packed):
+        # they may differ, and a reader picking one would hide the other
+        raise ValueError(f"{run_dir} holds both metrics.csv and metrics.csv.gz: which one is its metrics is ambiguous")
+    return plain if os.path.exists(plain) else packed if os.path.exists(packed) else None
+
+
+def open_metrics(path: str):
+    """A text stream (newline="", as csv wants) of a run folder's metrics, or of a metrics.csv or .csv.gz file."""
+    if os.path.isdir(path):
+        found = metrics_file(path)
+        if found is None:
+            raise FileNotFoundError(f"{path}: no metrics.csv or metrics.csv.gz")
+        path = found
+    if path.endswith(".gz"):
+        return gzip.open(path, "rt", newline="")
+    return open(path, newline="")
 
 
 def flat_row(metrics: dict) -> dict:

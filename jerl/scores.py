@@ -1,5 +1,6 @@
-"""The paper's scores, from a run folder's ``metrics.csv``: learning curves on a common frame grid, final score and
-area under the curve, each normalised by the best algorithm on that task, and 95% confidence bands over seeds.
+"""The paper's scores, from a run folder's ``metrics.csv`` (a landed run's ``metrics.csv.gz``): learning curves on a
+common frame grid, final score and area under the curve, each normalised by the best algorithm on that task, and 95%
+confidence bands over seeds.
 
 The paper (its Appendix C) averages each algorithm's score curve over seeds up to 1M frames, takes the area under
 it (or, for mazes, the final value) and divides by the largest value any algorithm reached on that task.
@@ -13,26 +14,31 @@ so analysis never competes with a run for the accelerator.
 from __future__ import annotations
 
 import csv
-import os
+import gzip
 import warnings
+import zlib
 from typing import Iterable
 
 import numpy as np
+
+from jerl.logger import open_metrics
 
 METRICS = ("best", "champion", "rl")
 QUANTITIES = ("return", "success")
 
 
 def read_metrics(path: str) -> dict[int, dict[str, np.ndarray]]:
-    """``{seed: {column: array over generations}}`` from a metrics.csv (or the run folder holding one)."""
-    if os.path.isdir(path):
-        path = os.path.join(path, "metrics.csv")
+    """``{seed: {column: array over generations}}`` from a metrics.csv or metrics.csv.gz (or the run folder holding
+    one)."""
     runs: dict[int, dict[str, list]] = {}
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            per = runs.setdefault(int(row["seed"]), {})
-            for k, v in row.items():
-                per.setdefault(k, []).append(_number(v))
+    try:
+        with open_metrics(path) as f:
+            for row in csv.DictReader(f):
+                per = runs.setdefault(int(row["seed"]), {})
+                for k, v in row.items():
+                    per.setdefault(k, []).append(_number(v))
+    except (EOFError, zlib.error, gzip.BadGzipFile) as e:      # gzip's own errors name no file
+        raise ValueError(f"{path}: its metrics.csv.gz is not a whole gzip ({e})") from e
     return {seed: {k: np.asarray(v) for k, v in cols.items()} for seed, cols in runs.items()}
 
 

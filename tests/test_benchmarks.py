@@ -126,6 +126,7 @@ def test_queue_plan_fill_counts_the_generations_that_short_episodes_add():
 
 def test_queue_plan_measures_the_fill_of_a_committed_run():
     import csv
+    from jerl.logger import open_metrics
     from tools.queue_plan import measured_fill
     results = os.path.join(ROOT, "experiments", "results", "ant-1m")
     # TD3's 8 restarting explorers store exactly 8 x 1000 frames a generation: its plan, fill 1, the warm-up's
@@ -137,7 +138,7 @@ def test_queue_plan_measures_the_fill_of_a_committed_run():
     # the RL frames before it (the previous row's) reach 10,000.
     run = os.path.join(results, "evorainbow-exp-ant")
     post, before = {}, {}
-    with open(os.path.join(run, "metrics.csv")) as f:
+    with open_metrics(run) as f:       # landed as metrics.csv.gz
         for row in csv.DictReader(f):
             seed = row["seed"]
             frames, rl = before.get(seed, (0, 0))
@@ -150,6 +151,19 @@ def test_queue_plan_measures_the_fill_of_a_committed_run():
     assert m["planned_frames_per_generation"] == 6000 and m["fill"] == pytest.approx(want) and 0.5 < want < 0.8
     assert [g - w for g, w in zip(m["generations"], m["warmup_generations"])] == [post[k][0] for k in sorted(post, key=int)]
     assert m["update_spread"] > 1.0
+
+
+def test_queue_plan_refuses_a_run_still_in_its_warm_up_naming_its_metrics_file(tmp_path):
+    import gzip
+    import shutil
+    from tools.queue_plan import measured_fill
+    # td3-ant's first 2 generations per seed are its RL warm-up (the test above): cut there, no fill to measure
+    run = os.path.join(ROOT, "experiments", "results", "ant-1m", "td3-ant")
+    shutil.copy(os.path.join(run, "config.json"), tmp_path / "config.json")
+    lines = gzip.decompress(open(os.path.join(run, "metrics.csv.gz"), "rb").read()).splitlines(keepends=True)
+    (tmp_path / "metrics.csv.gz").write_bytes(gzip.compress(b"".join(lines[:1 + 2 * 3])))
+    with pytest.raises(ValueError, match=f"{tmp_path}/metrics.csv.gz has no generation after the RL warm-up yet"):
+        measured_fill(str(tmp_path))
 
 
 def test_queue_plan_gen_steps_sets_a_generation_length_short_of_the_episode_limit():
@@ -168,6 +182,7 @@ def test_queue_plan_gen_steps_sets_a_generation_length_short_of_the_episode_limi
 
 def test_queue_plan_measures_a_minatar_generation_length_by_hand():
     import csv
+    from jerl.logger import open_metrics
     from tools.queue_plan import measured_fill
     run = os.path.join(ROOT, "experiments", "results", "minatar-1m", "evorainbow-exp-breakout")
     if not os.path.isdir(run):
@@ -175,7 +190,7 @@ def test_queue_plan_measures_a_minatar_generation_length_by_hand():
     # The vmapped program's generation g lasts as long as its longest seed's rollout; averaged over the
     # generations that some seed played after its warm-up (its RL frames before them at least 5,000).
     longest, trained, rl_before = {}, set(), {}
-    with open(os.path.join(run, "metrics.csv")) as f:
+    with open_metrics(run) as f:
         for row in csv.DictReader(f):
             g = int(row["generation"])
             longest[g] = max(longest.get(g, 0), int(row["rollout_steps"]))
@@ -573,6 +588,7 @@ def test_device_slice_checkpoint_every_overrides_the_queue_line(tmp_path):
 
 
 def test_land_runs_copies_finished_results_only_and_never_overwrites_silently(tmp_path, capsys):
+    import gzip
     import tarfile
     from tools.land_runs import land
     runs = tmp_path / "runs"
@@ -589,19 +605,56 @@ def test_land_runs_copies_finished_results_only_and_never_overwrites_silently(tm
         tar.add(runs, arcname="runs")
     dest = tmp_path / "results"
     assert land(str(tarball), str(dest)) == ["done"]
-    assert sorted(p.name for p in (dest / "done").iterdir()) == ["config.json", "final.json", "metrics.csv"]
+    # metrics.csv lands gzipped, its bytes as they were
+    assert sorted(p.name for p in (dest / "done").iterdir()) == ["config.json", "final.json", "metrics.csv.gz"]
+    packed = dest / "done" / "metrics.csv.gz"
+    assert gzip.decompress(packed.read_bytes()) == b"frames\n400\n"
     assert not (dest / "paused").exists()
     assert "skipped paused: not finished" in capsys.readouterr().out
-    # landing the same files again changes nothing; other contents are refused, and nothing is copied
-    assert land(str(tarball), str(dest)) == ["done"]
-    (dest / "done" / "metrics.csv").write_text("frames\n800\n")
+    # landing the same files again changes nothing (not a byte of the gzip: no time or name in its header); other
+    # contents are refused, and nothing is copied
+    first = packed.read_bytes()
+    assert first[4:8] == b"\0\0\0\0" and not first[3] & 0x08        # mtime 0, no file name
+    assert land(str(tarball), str(dest)) == ["done"] and packed.read_bytes() == first
+    packed.write_bytes(gzip.compress(b"frames\n800\n"))
     (dest / "done" / "config.json").unlink()
-    with pytest.raises(SystemExit, match="metrics.csv is already there with other contents"):
+    with pytest.raises(SystemExit, match="metrics.csv.gz is already there with other contents"):
         land(str(tarball), str(dest))
     assert not (dest / "done" / "config.json").exists()
-    assert (dest / "done" / "metrics.csv").read_text() == "frames\n800\n"
+    assert gzip.decompress(packed.read_bytes()) == b"frames\n800\n"
     assert land(str(tarball), str(dest), replace=True) == ["done"]
-    assert (dest / "done" / "metrics.csv").read_text() == "frames\n400\n"
+    assert packed.read_bytes() == first
+    # a plain metrics.csv landed before is compared by content too: the same is replaced by its gzip (both in one
+    # folder would be ambiguous), another is refused
+    packed.unlink()
+    (dest / "done" / "metrics.csv").write_text("frames\n400\n")
+    assert land(str(tarball), str(dest)) == ["done"]
+    assert sorted(p.name for p in (dest / "done").iterdir()) == ["config.json", "final.json", "metrics.csv.gz"]
+    assert packed.read_bytes() == first
+    (dest / "done" / "metrics.csv").write_text("frames\n800\n")
+    with pytest.raises(SystemExit, match=r"done/metrics.csv is already there with other contents"):
+        land(str(tarball), str(dest))
+    assert land(str(tarball), str(dest), replace=True) == ["done"]
+    assert not (dest / "done" / "metrics.csv").exists() and packed.read_bytes() == first
+    # a landed gzip of the same content made by another zlib keeps its bytes (no churn in git)
+    other_zlib = gzip.compress(b"frames\n400\n", compresslevel=1, mtime=5)
+    packed.write_bytes(other_zlib)
+    assert land(str(tarball), str(dest)) == ["done"] and packed.read_bytes() == other_zlib
+    # a torn gzip (a landing killed mid-write) is named and refused; --replace mends it; no temporary file stays
+    packed.write_bytes(first[:len(first) // 2])
+    with pytest.raises(SystemExit, match="metrics.csv.gz is already there with a gzip that cannot be read"):
+        land(str(tarball), str(dest))
+    assert land(str(tarball), str(dest), replace=True) == ["done"] and packed.read_bytes() == first
+    assert sorted(p.name for p in (dest / "done").iterdir()) == ["config.json", "final.json", "metrics.csv.gz"]
+    # a run folder packed from landed results (metrics.csv.gz, no metrics.csv) lands its metrics too
+    repacked = tmp_path / "repacked"
+    (repacked / "runs" / "again").mkdir(parents=True)
+    for f in ("config.json", "final.json", "metrics.csv.gz"):
+        (repacked / "runs" / "again" / f).write_bytes((dest / "done" / f).read_bytes())
+    with tarfile.open(tmp_path / "again.tgz", "w:gz") as tar:
+        tar.add(repacked / "runs", arcname="runs")
+    assert land(str(tmp_path / "again.tgz"), str(dest)) == ["again"]
+    assert (dest / "again" / "metrics.csv.gz").read_bytes() == first
     with pytest.raises(SystemExit, match="not in .*: nope"):
         land(str(tarball), str(dest), names=["nope"])
 
@@ -660,6 +713,15 @@ def test_chunk_costs_recovers_the_step_update_and_generation_costs_of_its_chunks
     assert r["separable"] and r["r2"] == pytest.approx(1.0)
     assert r["step_ms"] == pytest.approx(0.5, rel=1e-6) and r["update_us"] == pytest.approx(200, rel=1e-6)
     assert r["generation_ms"] == pytest.approx(5, rel=1e-5) and r["updates_per_s_per_seed"] == pytest.approx(5000)
+    # a landed run's metrics.csv.gz gives the same chunks; one without rollout_steps is named in the KeyError
+    import gzip
+    run = tmp_path / "run"
+    (run / "metrics.csv.gz").write_bytes(gzip.compress((run / "metrics.csv").read_bytes()))
+    (run / "metrics.csv").unlink()
+    assert chunk_table(str(run)) == rows
+    (run / "metrics.csv.gz").write_bytes(gzip.compress(b"run,seed,generation,n_updates\n0,0,0,1\n"))
+    with pytest.raises(KeyError, match=r"run/metrics.csv.gz has no rollout_steps"):
+        chunk_table(str(run))
 
 
 def test_chunk_costs_says_when_every_chunk_did_the_same_work(tmp_path):

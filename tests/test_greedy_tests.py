@@ -43,6 +43,17 @@ def test_per_seed_figures_and_span_means_by_hand(run_dir):
     assert "| 200-400 | 2 | -4.2 | 2.88 |" in text and "champion's tests" in text
 
 
+def test_a_landed_metrics_csv_gz_gives_the_same_tests(run_dir, tmp_path):
+    import gzip
+    landed = tmp_path / "landed"
+    landed.mkdir()
+    (landed / "metrics.csv.gz").write_bytes(gzip.compress(CSV.encode()))
+    assert report(str(landed), [0, 200, 400], under=6.0) == report(run_dir, [0, 200, 400], under=6.0)
+    (landed / "metrics.csv.gz").write_bytes(gzip.compress(b"run,seed,frames,rl_test_return\n0,0,10,nan\n"))
+    with pytest.raises(ValueError, match="landed/metrics.csv.gz has no greedy test yet"):
+        report(str(landed), [0, 10])
+
+
 def test_a_task_without_distances_leaves_their_columns_out(tmp_path):
     (tmp_path / "metrics.csv").write_text("run,seed,frames,rl_test_return\n0,0,10,1.0\n0,0,20,3.0\n")
     text = report(str(tmp_path), [0, 10, 20], under=5.0)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from experiments import report
+from jerl.logger import open_metrics
 
 RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments", "results",
                        "trap-maze-1m")
@@ -92,7 +93,8 @@ def _split_by_seed(run, out, seeds):
     saved["seeds"] = list(seeds)
     saved["hparams"] = [saved["hparams"][i] for i in keep]
     (out / "config.json").write_text(json.dumps(saved))
-    lines = (run / "metrics.csv").read_text().splitlines()
+    with open_metrics(str(run)) as f:                  # landed as metrics.csv.gz, written here as a run writes it
+        lines = f.read().splitlines()
     col = lines[0].split(",").index("seed")
     (out / "metrics.csv").write_text("\n".join([lines[0]] + [ln for ln in lines[1:] if int(ln.split(",")[col]) in seeds])
                                      + "\n")
@@ -146,6 +148,24 @@ def test_a_run_split_by_seeds_over_folders_is_scored_as_one(results, tmp_path):
     (e / "metrics.csv").write_text("\n".join([lines[0]] + [",".join(r[:col] + ["8"] + r[col + 1:]) for r in rows]) + "\n")
     apart = report.report(str(split), frames=1_000_000, plot=False)["scores"]["trap-maze"]
     assert apart["evorainbow-exp"]["seeds"] == 5 and "evorainbow-exp (evorainbow-exp-e)" in apart
+
+
+def test_find_runs_finds_landed_folders_by_their_metrics_csv_gz_and_refuses_a_folder_with_both(tmp_path):
+    import gzip
+    csv = b"run,seed,frames,rl_test_return\n0,0,0,1.0\n0,0,100,2.0\n"
+    for name in ("live", "landed", "no-metrics"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.json").write_text(json.dumps(
+            {"config": {"env": "point", "algo": name}, "seeds": [0], "hparams": [{}]}))
+    (tmp_path / "live" / "metrics.csv").write_bytes(csv)
+    (tmp_path / "landed" / "metrics.csv.gz").write_bytes(gzip.compress(csv))
+    assert report.find_runs(str(tmp_path)) == {"point": {"landed": [str(tmp_path / "landed")],
+                                                         "live": [str(tmp_path / "live")]}}
+    r = report.report(str(tmp_path), frames=100, plot=False)["scores"]["point"]
+    assert r["landed"]["final_per_seed"] == r["live"]["final_per_seed"] == [2.0]
+    (tmp_path / "landed" / "metrics.csv").write_bytes(csv)
+    with pytest.raises(ValueError, match="landed holds both metrics.csv and metrics.csv.gz"):
+        report.find_runs(str(tmp_path))
 
 
 def test_where_reaching_the_goal_ends_the_episode_the_training_count_is_left_out(tmp_path):

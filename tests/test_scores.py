@@ -81,6 +81,37 @@ def test_summarise_two_algorithms_from_metrics_files(tmp_path):
     assert "| 10.0 | [10.0, 10.0] |" in scores.format_table([("t", "a", out["a"])])
 
 
+def test_a_landed_metrics_csv_gz_reads_as_its_metrics_csv_and_both_in_one_folder_is_refused(tmp_path):
+    import gzip
+    from jerl.logger import metrics_file
+    plain, packed = tmp_path / "plain", tmp_path / "packed"
+    plain.mkdir(), packed.mkdir()
+    _write(plain / "metrics.csv", [{"run": s, "seed": s, "frames": f, "rl_test_return": s + f / 10,
+                                    "champion_test_return": "nan"} for f in (0, 50, 100) for s in (0, 1)])
+    (packed / "metrics.csv.gz").write_bytes(gzip.compress((plain / "metrics.csv").read_bytes()))
+    a, b = scores.read_metrics(str(plain)), scores.read_metrics(str(packed))
+    assert sorted(a) == sorted(b) == [0, 1]
+    for seed in a:
+        assert sorted(a[seed]) == sorted(b[seed])
+        for col in a[seed]:
+            np.testing.assert_array_equal(a[seed][col], b[seed][col])
+    np.testing.assert_array_equal(b[1]["rl_test_return"], [1.0, 6.0, 11.0])
+    # a file path works as well as its folder
+    np.testing.assert_array_equal(scores.read_metrics(str(packed / "metrics.csv.gz"))[1]["frames"], [0, 50, 100])
+    assert metrics_file(str(packed)) == str(packed / "metrics.csv.gz") and metrics_file(str(tmp_path)) is None
+    (packed / "metrics.csv").write_bytes((plain / "metrics.csv").read_bytes())
+    with pytest.raises(ValueError, match=f"{packed} holds both metrics.csv and metrics.csv.gz"):
+        scores.read_metrics(str(packed))
+    with pytest.raises(FileNotFoundError, match="no metrics.csv or metrics.csv.gz"):
+        scores.read_metrics(str(tmp_path))
+    # a torn gzip (a copy cut short) is named, not a bare EOFError
+    (packed / "metrics.csv").unlink()
+    whole = (packed / "metrics.csv.gz").read_bytes()
+    (packed / "metrics.csv.gz").write_bytes(whole[:len(whole) // 2])
+    with pytest.raises(ValueError, match=f"{packed}: its metrics.csv.gz is not a whole gzip"):
+        scores.read_metrics(str(packed))
+
+
 def test_final_interval_is_the_bootstrap_band_of_the_seed_mean_at_the_end(tmp_path):
     a = tmp_path / "a"
     a.mkdir()

@@ -26,8 +26,13 @@ import glob
 import json
 import os
 import struct
+import sys
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from jerl.logger import metrics_file, open_metrics  # noqa: E402
 
 
 def generation_wall_times(tb_dir: str, run: int = 0) -> dict[int, float]:
@@ -53,9 +58,9 @@ def generation_maxima(run_dir: str) -> dict[int, dict]:
     """Per generation, what the vmapped program waited for: the most updates and rollout steps over its seeds.
 
     ``rollout_steps`` (the loop's trips, tests included) and ``train_rollout_steps`` (without them) are logged since
-    2026-12-22; in an older metrics.csv they are None."""
+    2026-12-22; in an older metrics.csv they are None. Reads metrics.csv or a landed run's metrics.csv.gz."""
     most: dict[int, dict] = {}
-    with open(os.path.join(run_dir, "metrics.csv")) as f:
+    with open_metrics(run_dir) as f:
         for row in csv.DictReader(f):
             m = most.setdefault(int(row["generation"]),
                                 {"n_updates": 0, "rollout_steps": None, "train_rollout_steps": None})
@@ -72,7 +77,7 @@ def chunk_table(run_dir: str, gens_per_chunk: int | None = None) -> list[dict]:
         gens_per_chunk = int(json.load(open(os.path.join(run_dir, "config.json")))["config"]["gens_per_chunk"])
     most = generation_maxima(run_dir)
     if any(m["rollout_steps"] is None for m in most.values()):
-        raise KeyError(f"{run_dir}/metrics.csv has no rollout_steps (logged since 2026-12-22)")
+        raise KeyError(f"{metrics_file(run_dir)} has no rollout_steps (logged since 2026-12-22)")
     steps = {g: m["rollout_steps"] for g, m in most.items()}
     updates = {g: m["n_updates"] for g, m in most.items()}
     wall = generation_wall_times(os.path.join(run_dir, "tb"))

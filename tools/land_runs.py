@@ -3,28 +3,63 @@
     python tools/land_runs.py runs.tgz experiments/results/FAMILY [NAME ...]
 
 Each run folder in the tarball (a folder with a config.json) that has finished (its final.json is there) has its
-results copied to DEST/NAME/: config.json, metrics.csv, final.json, calls.json, for maze runs visits.npy, and
-chunk_costs.json: the run's step, update and generation costs fitted to its TensorBoard file's chunk wall times
-(tools/chunk_costs.py), since that file stays behind with the checkpoints and the compilation cache. An unfinished
+results copied to DEST/NAME/: config.json, metrics.csv as metrics.csv.gz, final.json, calls.json, for maze runs
+visits.npy, and chunk_costs.json: the run's step, update and generation costs fitted to its TensorBoard file's chunk
+wall times (tools/chunk_costs.py), since that file stays behind with the checkpoints and the compilation cache.
+metrics.csv is gzipped (about 3.6x smaller) because every device call sends the working tree, landed results
+included, and that is limited to 64 MiB; the gzip holds no time or file name, so landing a run twice writes the
+same bytes. Read it with `zcat metrics.csv.gz`, or pandas.read_csv; jerl's readers take either form. An unfinished
 run is named and skipped. A run already landed with other contents is not overwritten (nothing written is lost): the
-script names the file and stops before copying anything, unless --replace is given. NAMEs pick runs; without them
-every finished run lands.
+script names the file and stops before copying anything, unless --replace is given. A metrics.csv.gz (or a plain
+metrics.csv landed before) is compared by its decompressed content; one that cannot be read (a landing killed
+mid-write, before gzips were written by rename) is refused like other contents, and --replace mends it. A run folder
+packed from landed results (metrics.csv.gz, no metrics.csv) lands as well. NAMEs pick runs; without them every finished
+run lands.
 """
 from __future__ import annotations
 
 import argparse
 import filecmp
+import gzip
+import io
 import json
 import os
 import shutil
 import sys
 import tarfile
 import tempfile
+import zlib
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from tools.chunk_costs import chunk_table, fit  # noqa: E402
 
 RESULTS = ("config.json", "metrics.csv", "final.json", "calls.json", "visits.npy", "chunk_costs.json")
+
+
+def gzipped(data: bytes) -> bytes:
+    """``data`` gzipped the same way each time: no time or file name in the header, so the same metrics give the
+    same bytes (and no change in git) however often they are landed."""
+    out = io.BytesIO()
+    with gzip.GzipFile(filename="", mode="wb", fileobj=out, mtime=0, compresslevel=9) as f:
+        f.write(data)
+    return out.getvalue()
+
+
+def _read(path: str) -> bytes:
+    with open(path, "rb") as f:
+        return f.read()
+
+
+def _content(path: str) -> bytes | None:
+    """A landed metrics file's bytes, decompressed where it is a .gz; None for a .gz that is not whole (a landing
+    killed mid-write before they were written by rename), which then counts as other contents: refused, or replaced
+    with --replace."""
+    if not path.endswith(".gz"):
+        return _read(path)
+    try:
+        return gzip.decompress(_read(path))
+    except (OSError, EOFError, zlib.error):
+        return None
 
 
 def write_chunk_costs(name: str, folder: str) -> None:
@@ -64,7 +99,8 @@ def land(tarball: str, dest: str, names: list[str] | None = None, replace: bool 
             if missing:
                 raise SystemExit(f"not in {tarball}: {', '.join(missing)} (it holds: {', '.join(sorted(runs))})")
             runs = {n: runs[n] for n in names}
-        plan = []
+        plan = []       # (name, the source file, where it lands, its gzipped bytes for metrics.csv, else None)
+        stale = []      # plain metrics.csv files landed before, whose content the new metrics.csv.gz holds
         for name, folder in sorted(runs.items()):
             if not os.path.exists(os.path.join(folder, "final.json")):
                 print(f"skipped {name}: not finished (no final.json)")
@@ -72,16 +108,41 @@ def land(tarball: str, dest: str, names: list[str] | None = None, replace: bool 
             write_chunk_costs(name, folder)
             for f in RESULTS:
                 src, dst = os.path.join(folder, f), os.path.join(dest, name, f)
+                if f == "metrics.csv" and not os.path.exists(src) and os.path.exists(src + ".gz"):
+                    src = src + ".gz"           # a run folder packed from landed results
                 if not os.path.exists(src):
+                    continue
+                if f == "metrics.csv":
+                    packed = dst + ".gz"
+                    data = _content(src)
+                    if data is None:
+                        raise SystemExit(f"{name}: {src} in {tarball} cannot be read as gzip: nothing copied")
+                    there = [p for p in (dst, packed) if os.path.exists(p)]
+                    other = [p for p in there if _content(p) != data]
+                    if other and not replace:
+                        what = "other contents" if _content(other[0]) is not None else "a gzip that cannot be read"
+                        raise SystemExit(f"{other[0]} is already there with {what}: nothing copied "
+                                         f"(pass --replace to overwrite it)")
+                    stale += [dst] if dst in there else []
+                    # a metrics.csv.gz of the same content keeps its bytes (another zlib may compress differently)
+                    same = packed in there and packed not in other
+                    plan.append((name, src, packed, _read(packed) if same else gzipped(data)))
                     continue
                 if os.path.exists(dst) and not filecmp.cmp(src, dst, shallow=False) and not replace:
                     raise SystemExit(f"{dst} is already there with other contents: nothing copied "
                                      f"(pass --replace to overwrite it)")
-                plan.append((name, src, dst))
-        for name, src, dst in plan:
+                plan.append((name, src, dst, None))
+        for name, src, dst, data in plan:
             os.makedirs(os.path.dirname(dst), exist_ok=True)
-            shutil.copyfile(src, dst)
-        landed = sorted({name for name, _, _ in plan})
+            if data is None:
+                shutil.copyfile(src, dst)
+            else:       # by rename, so that a landing killed mid-write leaves no torn gzip under the real name
+                with open(dst + ".tmp", "wb") as fh:
+                    fh.write(data)
+                os.replace(dst + ".tmp", dst)
+        for path in stale:      # beside a metrics.csv.gz it would make the folder ambiguous to the readers
+            os.remove(path)
+        landed = sorted({name for name, *_ in plan})
         for name in landed:
             print(f"landed {name} in {os.path.join(dest, name)}")
         return landed

@@ -85,13 +85,14 @@ def measured_fill(run_dir: str) -> dict:
     import csv
 
     from jerl.algorithm import ERL
+    from jerl.logger import metrics_file, open_metrics
     from jerl.train import load_run
     from tools.chunk_costs import generation_maxima
     config, hps, _ = load_run(run_dir)
     planned = plan(config, float(hps[0].theta), ERL(config).env.spec.episode_length)["frames_per_generation"]
     per_seed = {}   # per seed: generations, frames, RL frames, after the warm-up (generations, frames)
     trained = set()  # generations that some seed played after its warm-up
-    with open(os.path.join(run_dir, "metrics.csv")) as f:
+    with open_metrics(run_dir) as f:
         for row in csv.DictReader(f):
             gens, frames, rl_frames, post = per_seed.get(row["seed"], (0, 0, 0, (0, 0)))
             stored, g = int(row["frames"]) - frames, int(row["generation"])
@@ -103,7 +104,7 @@ def measured_fill(run_dir: str) -> dict:
     steps = {g: (m["rollout_steps"], m["train_rollout_steps"]) for g, m in most.items()
              if m["rollout_steps"] is not None}
     if not per_seed or not any(post[0] for *_, post in per_seed.values()):
-        raise ValueError(f"{run_dir}/metrics.csv has no generation after the RL warm-up yet")
+        raise ValueError(f"{metrics_file(run_dir)} has no generation after the RL warm-up yet")
     played = [post for *_, post in per_seed.values() if post[0]]
     per_gen = sum(frames / gens for gens, frames in played) / len(played)
     one_seed = max(fr for _, fr, _, _ in per_seed.values()) - max(config.warmup_frames, config.learning_starts)
@@ -148,7 +149,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("queue", nargs="?")
     p.add_argument("--measure", nargs="+", metavar="RUN_DIR",
-                   help="print the fill of these run folders (config.json, metrics.csv) instead of a plan")
+                   help="print the fill of these run folders (config.json, metrics.csv or .csv.gz) instead of a plan")
     p.add_argument("--ms-per-step", nargs="+", metavar="[ENV=]MS",
                    help="batched env step latency on the card, per env ('ant=1.4 trap-maze=0.1'); a bare number "
                         "or 'default=MS' for the rest (a point-mass maze steps far faster than MJX's Ant)")
