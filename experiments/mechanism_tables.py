@@ -18,8 +18,9 @@ recombines linear heads (shared architecture only, as the paper's Table 4 marks 
 so its "genetic" cells run without the soft update (marked). Scores are normalised per task by the best cell run
 on that task (the paper's normalisation), then averaged over the tasks of the table's group.
 
-The paper's tasks are Ant and Push-Back (conventional) and Trap Maze and Large Maze (exploration); Push-Back
-needs Meta-World (not in jerl yet).
+The paper's tasks are Ant and Push-Back (conventional) and Trap Maze and Large Maze (exploration): `--conventional
+ant metaworld-push-back` adds jerl's MJX port of Push-Back (envs/metaworld_port.py; its XMLs come from the
+metaworld package, or tools/metaworld_assets.py's copy where that is not installed).
 
 Writes OUT/TASK/CELL/ (a jerl run folder per cell), OUT/tables.json and OUT/tables.md.
 """
