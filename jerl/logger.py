@@ -9,11 +9,13 @@ from __future__ import annotations
 import contextlib
 import csv
 import gzip
+import io
 import json
 import math
 import os
 import socket
 import time
+import zlib
 from typing import Any
 
 import numpy as np
@@ -66,7 +68,13 @@ def open_metrics(path: str):
             raise FileNotFoundError(f"{path}: no metrics.csv or metrics.csv.gz")
         path = found
     if path.endswith(".gz"):
-        return gzip.open(path, "rt", newline="")
+        # Decompressed whole here (a landed run's metrics are a few MB) so that a torn gzip, a copy cut short, is
+        # named now, for every reader; gzip's own errors, raised mid-read, name no file.
+        try:
+            with gzip.open(path, "rt", newline="") as f:
+                return io.StringIO(f.read(), newline="")
+        except (EOFError, zlib.error, gzip.BadGzipFile) as e:
+            raise ValueError(f"{path}: not a whole gzip ({e})") from e
     return open(path, newline="")
 
 

@@ -14,9 +14,7 @@ so analysis never competes with a run for the accelerator.
 from __future__ import annotations
 
 import csv
-import gzip
 import warnings
-import zlib
 from typing import Iterable
 
 import numpy as np
@@ -31,14 +29,11 @@ def read_metrics(path: str) -> dict[int, dict[str, np.ndarray]]:
     """``{seed: {column: array over generations}}`` from a metrics.csv or metrics.csv.gz (or the run folder holding
     one)."""
     runs: dict[int, dict[str, list]] = {}
-    try:
-        with open_metrics(path) as f:
-            for row in csv.DictReader(f):
-                per = runs.setdefault(int(row["seed"]), {})
-                for k, v in row.items():
-                    per.setdefault(k, []).append(_number(v))
-    except (EOFError, zlib.error, gzip.BadGzipFile) as e:      # gzip's own errors name no file
-        raise ValueError(f"{path}: its metrics.csv.gz is not a whole gzip ({e})") from e
+    with open_metrics(path) as f:
+        for row in csv.DictReader(f):
+            per = runs.setdefault(int(row["seed"]), {})
+            for k, v in row.items():
+                per.setdefault(k, []).append(_number(v))
     return {seed: {k: np.asarray(v) for k, v in cols.items()} for seed, cols in runs.items()}
 
 

@@ -83,7 +83,7 @@ def test_summarise_two_algorithms_from_metrics_files(tmp_path):
 
 def test_a_landed_metrics_csv_gz_reads_as_its_metrics_csv_and_both_in_one_folder_is_refused(tmp_path):
     import gzip
-    from jerl.logger import metrics_file
+    from jerl.logger import metrics_file, open_metrics
     plain, packed = tmp_path / "plain", tmp_path / "packed"
     plain.mkdir(), packed.mkdir()
     _write(plain / "metrics.csv", [{"run": s, "seed": s, "frames": f, "rl_test_return": s + f / 10,
@@ -108,8 +108,11 @@ def test_a_landed_metrics_csv_gz_reads_as_its_metrics_csv_and_both_in_one_folder
     (packed / "metrics.csv").unlink()
     whole = (packed / "metrics.csv.gz").read_bytes()
     (packed / "metrics.csv.gz").write_bytes(whole[:len(whole) // 2])
-    with pytest.raises(ValueError, match=f"{packed}: its metrics.csv.gz is not a whole gzip"):
+    with pytest.raises(ValueError, match=f"{packed / 'metrics.csv.gz'}: not a whole gzip"):
         scores.read_metrics(str(packed))
+    # named by the shared reader, so every tool that reads metrics (greedy_tests, queue_plan, chunk_costs) names it
+    with pytest.raises(ValueError, match=f"{packed / 'metrics.csv.gz'}: not a whole gzip"):
+        open_metrics(str(packed))
 
 
 def test_final_interval_is_the_bootstrap_band_of_the_seed_mean_at_the_end(tmp_path):
