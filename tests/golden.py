@@ -79,11 +79,61 @@ def this_cpu_path() -> str:
     return PATH.replace(".json", f"-{cpu_key()}.json")
 
 
+# The tolerance of a comparison on the kind of CPU that pinned the numbers (test_golden.assert_same), and the
+# looser one of a comparison with another kind's pins over the generations where every pinned kind agrees.
+RTOL, ATOL = 1e-6, 1e-7
+PORTABLE_RTOL, PORTABLE_ATOL = 1e-5, 1e-6
+
+
+def pin_paths() -> list[str]:
+    """Every pin file committed: the default one and each CPU kind's."""
+    folder = os.path.dirname(PATH)
+    return sorted(os.path.join(folder, n) for n in os.listdir(folder)
+                  if n.startswith("golden-metrics") and n.endswith(".json"))
+
+
+def _agree(a, b, rtol: float, atol: float) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape:
+        return False
+    if a.dtype.kind in "biu" and b.dtype.kind in "biu":
+        return bool(np.array_equal(a, b))
+    return bool(np.allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), rtol=rtol, atol=atol,
+                            equal_nan=True))
+
+
+def portable_generations(pins: list[dict]) -> dict[str, int]:
+    """Per case, how many first generations every pinned CPU kind logs the same metrics in, to the tolerance of a
+    comparison on one kind. Past them the kinds' rounding has been amplified (on the point mass an episode that ends
+    a step earlier moves every later number), so only this prefix says anything on a CPU kind without pins."""
+    out = {}
+    for name, case in pins[0]["cases"].items():
+        n = pins[0]["generations"]
+        for other in pins[1:]:
+            theirs = other["cases"].get(name, {}).get("metrics", {})
+            for key, ours in case["metrics"].items():
+                if key not in theirs:
+                    n = 0
+                    continue
+                n = min(n, next((g for g in range(n) if not _agree(ours[g], theirs[key][g], RTOL, ATOL)), n))
+        out[name] = n
+    return out
+
+
 def load() -> dict:
-    """This CPU kind's pins where they exist (``golden-metrics-<cpu>.json``), else the default file."""
-    path = this_cpu_path() if cpu_key() and os.path.exists(this_cpu_path()) else PATH
-    with open(path) as f:
-        return json.load(f)
+    """This CPU kind's pins where they exist (``golden-metrics-<cpu>.json``). Elsewhere the default file, with
+    ``portable_generations``: per case, the first generations on which every committed kind's pins agree, the part
+    of the run that a CPU kind without its own pins can be held to (``test_golden`` does, at a looser tolerance)."""
+    if cpu_key() and os.path.exists(this_cpu_path()):
+        with open(this_cpu_path()) as f:
+            return json.load(f)
+    pins = []
+    for path in [PATH] + [p for p in pin_paths() if p != PATH]:
+        with open(path) as f:
+            pins.append(json.load(f))
+    out = pins[0]
+    out["portable_generations"] = portable_generations(pins)
+    return out
 
 
 def main():

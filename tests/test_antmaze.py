@@ -117,8 +117,11 @@ def test_the_ant_cannot_jump_the_walls_but_brax_locomotion_strength_could():
     d4rl = bang_bang(envs.make("ant-maze"))
     assert d4rl[..., 2].max() < 1.8 and outside_free_cells(d4rl) == 0.0, d4rl[..., 2].max()   # 1.60 measured
     assert d4rl[..., 2].min() > 0.2                               # the torso rests on the floor, not under it
+    # With Brax's gear the torso goes well above the 2 m walls (5.7 m measured on an Intel family 6 CPU, 3.6 m on an
+    # AMD family 26), so it could clear them. Where it then lands is chaos: on that Intel 4.4% of the steps were
+    # outside the free cells, on that AMD none within these 200 steps, so only the height is held to.
     brax = bang_bang(envs.make("ant-maze", gear=150.0))
-    assert brax[..., 2].max() > 2.0 and outside_free_cells(brax) > 0.0
+    assert brax[..., 2].max() > 2.5, brax[..., 2].max()
 
 
 @pytest.mark.parametrize("bad", [0, -30.0, float("inf"), float("nan"), "30", True, None, 10 ** 400, np.bool_(True)])
