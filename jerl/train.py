@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import os
 import signal
@@ -33,10 +34,15 @@ def stack_hparams(hps: Sequence[HParams]) -> HParams:
     return jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x, np.float32) for x in xs])), *hps)
 
 
+@functools.lru_cache(maxsize=8)
 def make_train(config: Config):
     """Returns ``(algo, init, run_chunk)``: ``init(keys, hps) -> states`` and ``run_chunk(states) ->
     (states, metrics[runs, gens_per_chunk])``, both jitted and vmapped over the leading run axis.  A run that has
-    reached ``config.frames`` stops changing (its later generations are reported with ``active = False``)."""
+    reached ``config.frames`` stops changing (its later generations are reported with ``active = False``).
+
+    Kept per config (a frozen, hashable Config; everything numeric is in the traced HParams), so that a process
+    that trains the same config again (a resume, a run in slices, a notebook's second call) reuses the jitted
+    functions and XLA's compiled programs instead of compiling them again."""
     algo = ERL(config)
 
     def guarded_step(s: State, _):

@@ -431,6 +431,15 @@ def test_same_seed_same_result_and_other_seed_differs():
     assert not np.array_equal(critic[0], critic[1])
 
 
+def test_the_same_config_reuses_its_jitted_program_and_another_config_does_not():
+    # a resume or a run in slices in one process then compiles once (make_train is kept per config); the
+    # resume tests here show that the reused program gives the uninterrupted result
+    config, _ = _small()
+    again, _ = _small()
+    assert make_train(config) is make_train(again)
+    assert make_train(config.replace(frames=config.frames + 100)) is not make_train(config)
+
+
 def test_a_run_paused_by_max_wall_s_resumes_to_the_uninterrupted_result(tmp_path):
     config, hp = _small()
     straight, _ = train(config, hp, [5], out_dir=str(tmp_path / "straight"), progress=None)
