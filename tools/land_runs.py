@@ -117,10 +117,11 @@ def land(tarball: str, dest: str, names: list[str] | None = None, replace: bool 
                     data = _content(src)
                     if data is None:
                         raise SystemExit(f"{name}: {src} in {tarball} cannot be read as gzip: nothing copied")
-                    there = [p for p in (dst, packed) if os.path.exists(p)]
-                    other = [p for p in there if _content(p) != data]
+                    found = {p: _content(p) for p in (dst, packed) if os.path.exists(p)}    # each read once
+                    there = list(found)
+                    other = [p for p in there if found[p] != data]
                     if other and not replace:
-                        what = "other contents" if _content(other[0]) is not None else "a gzip that cannot be read"
+                        what = "other contents" if found[other[0]] is not None else "a gzip that cannot be read"
                         raise SystemExit(f"{other[0]} is already there with {what}: nothing copied "
                                          f"(pass --replace to overwrite it)")
                     stale += [dst] if dst in there else []
