@@ -5,6 +5,7 @@ device JAX sees, with its settings aligned to CEM-RL's paper defaults (Pourchot 
     python benchmarks/peer_evorl.py --frames 100000 --out benchmarks/results/peer-evorl.json
     python benchmarks/peer_evorl.py --frames 100000 --jerl --out ...   # also jerl's cem-rl, same process and card
     python benchmarks/peer_evorl.py --tiny                              # a smoke test on a CPU (minutes)
+    python benchmarks/peer_evorl.py --frames 50000 --jerl --max-s 150 --out ...   # EvoRL's timed loop cut at 150 s
 
 It imports nothing of jerl unless ``--jerl`` is given (then it loads benchmarks/throughput.py and runs its
 ``scan_loop`` for the cem-rl preset with one seed on the same env, backend and network sizes).
@@ -189,6 +190,9 @@ def run_evorl(a, cfg: dict) -> dict:
     state0 = wf.init(key)
     jax.block_until_ready(state0)
     setup_s = time.perf_counter() - t
+    # Progress lines as each phase ends: a run stopped from outside (a device call's time limit) still says how
+    # far it got and where the time went.
+    print(f"evorl: workflow built and state set up in {setup_s:.1f}s", flush=True)
 
     def iteration(state):
         m, state = wf.step(state)
@@ -205,16 +209,22 @@ def run_evorl(a, cfg: dict) -> dict:
     jax.block_until_ready((m, e, s))
     warmup_s = time.perf_counter() - t
     del s
+    print(f"evorl: warm-up ({warm} iteration(s), compilation included) in {warmup_s:.1f}s", flush=True)
 
     state, iters, frames = state0, 0, 0
     per_iter, kept = [], []
     t0 = time.perf_counter()
+    stopped_by_max_s = False
     while frames < a.frames:
+        if a.max_s and iters and time.perf_counter() - t0 >= a.max_s:
+            stopped_by_max_s = True       # the rate is then over the iterations that ran
+            break
         ti = time.perf_counter()
         m, e, state = iteration(state)
         frames = int(np.asarray(state.metrics.sampled_timesteps))   # the one device->host read per iteration
         iters += 1
         per_iter.append(time.perf_counter() - ti)
+        print(f"evorl: iteration {iters}, {frames:,} frames, {per_iter[-1]:.1f}s", flush=True)
         kept.append((m.pop_episode_lengths, getattr(m, "num_updates_per_iter", None), e.pop_center_episode_returns))
     wall = time.perf_counter() - t0
     ep_len = [float(np.asarray(x).mean()) for x, _, _ in kept]
@@ -227,7 +237,7 @@ def run_evorl(a, cfg: dict) -> dict:
     updates = int(sum(n_updates))
     return {
         "frames": frames, "iterations": iters, "wall_s": wall, "frames_per_s": frames / wall,
-        "setup_s": setup_s, "warmup_s_incl_compile": warmup_s, "warmup_iterations": warm,
+        "stopped_by_max_s": stopped_by_max_s, "setup_s": setup_s, "warmup_s_incl_compile": warmup_s, "warmup_iterations": warm,
         "iteration_s": per_iter, "pop_episode_length_mean": ep_len,
         "rl_updates_per_iteration": n_updates,
         # Per EvoRL update: one step of the shared critic (on L batches) and one step of each of the L actors.
@@ -311,6 +321,9 @@ def main():
     p.add_argument("--jerl", action="store_true", help="also run jerl's cem-rl (one seed) and print the ratio")
     p.add_argument("--tiny", action="store_true",
                    help="smoke test: 32-32 networks, 100-step episodes, learning after 1 iteration, 3,000 frames")
+    p.add_argument("--max-s", type=float, default=0.0,
+                   help="stop EvoRL's timed loop after the iteration that passes this many seconds (0: run to "
+                        "--frames); its frames/s is then over the iterations that ran, and the JSON says so")
     p.add_argument("--out", default=None)
     a = p.parse_args()
     if a.tiny:
@@ -371,6 +384,9 @@ def main():
     print("|---|---|---|---|---|---|---|---|")
     for name, fr, it, w, fps, cs, acts, c in rows:
         print(f"| {name} | {fr:,} | {it} | {w:.1f} | {fps:,.0f} | {cs:,} | {acts:,} | {c:.1f} |")
+    if r["stopped_by_max_s"]:
+        print(f"EvoRL's timed loop stopped at --max-s {a.max_s:g} after {r['iterations']} iteration(s), short of "
+              f"--frames: its frames/s is over those iterations, jerl's over the whole budget")
     if "ratio_jerl_over_evorl_frames_per_s" in result:
         print(f"jerl / EvoRL frames/s: {result['ratio_jerl_over_evorl_frames_per_s']:.2f}")
     print("\ndeviations from jerl's cem-rl preset:")

@@ -97,9 +97,13 @@ def test_queue_plan_counts_generations_steps_and_updates_by_hand():
     r = plan(c, theta=0.2, episode_length=1000)
     assert r["frames_per_generation"] == pytest.approx(2800) and r["warmup_generations"] == 10
     assert r["generations"] == 364 and r["sequential_steps"] == 10_000 + 354_000 and r["updates"] == 990_000
+    assert r["update_spread"] == pytest.approx(1.0)      # one seed waits for nobody
+    # 5 vmapped seeds: a generation's update loop lasts a real generation's 6,000 unless all 5 drew the surrogate
+    # (0.8^5 = 0.32768, then 2,000): (0.67232 x 6000 + 0.32768 x 2000) / 2800 = 4689.28 / 2800.
+    assert plan(c, theta=0.2, episode_length=1000, seeds=5)["update_spread"] == pytest.approx(4689.28 / 2800)
     # No H-step surrogate: every generation is real, whatever theta says (990,000 / 6,000 = 165).
-    r = plan(c.replace(surrogate=dict(source="none")), theta=0.2, episode_length=1000)
-    assert r["generations"] == 10 + 165
+    r = plan(c.replace(surrogate=dict(source="none")), theta=0.2, episode_length=1000, seeds=5)
+    assert r["generations"] == 10 + 165 and r["update_spread"] == 1.0
     # Persistent explorers, no population: 8 x 50 = 400 frames and 50 steps per generation; the warm-up's
     # 10,000 frames are 25 such generations and 10,000 / 8 = 1,250 steps. Of the 2,475 generations after it,
     # the 99 that test (every 25th) last the whole 1,000-step test episode.
@@ -151,6 +155,20 @@ def test_queue_plan_measures_the_fill_of_a_committed_run():
     assert m["planned_frames_per_generation"] == 6000 and m["fill"] == pytest.approx(want) and 0.5 < want < 0.8
     assert [g - w for g, w in zip(m["generations"], m["warmup_generations"])] == [post[k][0] for k in sorted(post, key=int)]
     assert m["update_spread"] > 1.0
+
+
+def test_queue_plan_update_spread_of_the_surrogate_agrees_with_a_committed_run():
+    # EvoRainbow on Ant Maze (session 34, 5 seeds, theta 0.6, H = 200): its seeds' measured update spread against
+    # the plan's from the coins alone, (1 - 0.4^5) x 6000 + 0.4^5 x 2000 over 4,400 = 1.354. The run's is a little
+    # higher: at its end the seeds that have reached 1M frames stop, and fewer coins make all-surrogate commoner.
+    from jerl import presets
+    from tools.queue_plan import measured_fill, plan
+    run = os.path.join(ROOT, "experiments", "results", "ant-maze-1m", "evorainbow-ant-maze")
+    config, hp = presets.make("evorainbow", "ant-maze")
+    planned = plan(config, float(hp.theta), 1000, seeds=5)["update_spread"]
+    assert planned == pytest.approx(((1 - 0.4 ** 5) * 6000 + 0.4 ** 5 * 2000) / 4400)
+    measured = measured_fill(run)["update_spread"]
+    assert measured == pytest.approx(planned, rel=0.03) and measured > planned
 
 
 def test_queue_plan_refuses_a_run_still_in_its_warm_up_naming_its_metrics_file(tmp_path):
@@ -730,9 +748,29 @@ def test_chunk_costs_says_when_every_chunk_did_the_same_work(tmp_path):
     _chunked_run(str(tmp_path / "run"), [1000] * gens, [6000] * gens, np.repeat(np.arange(4) * 44.0, 5))
     r = fit(chunk_table(str(tmp_path / "run")))
     assert not r["separable"] and r["chunks"] == 3 and r["median_chunk_s"] == pytest.approx(44.0)
-    assert "step_ms" not in r
+    assert "step_ms" not in r and "partly_separable" not in r
     with pytest.raises(ValueError, match="at least 3"):
         fit(chunk_table(str(tmp_path / "run"))[:2])
+
+
+def test_chunk_costs_gives_the_update_cost_when_only_the_updates_vary(tmp_path, capsys):
+    # Ant Maze's EvoRainbow: every chunk the same steps and generations, a few chunks fewer updates (all seeds drew
+    # the surrogate). 2 ms a step, 300 us an update, 8 ms a generation: the update's cost is found, and the rest
+    # of a chunk (5 x 1,000 steps and 5 generations) as one figure, 5 x (2 + 0.008) = 10.04 s.
+    from tools.chunk_costs import chunk_table, fit, main
+    gens = 30
+    updates = np.full(gens, 6000)
+    updates[[12, 13, 21]] = 2000                      # chunks 2 and 4 (of 0-5) do fewer
+    chunk_s = [1000 * 5 * 2e-3 + 300e-6 * updates[c:c + 5].sum() + 5 * 8e-3 for c in range(0, gens, 5)]
+    wall = np.repeat(20.0 + np.cumsum(chunk_s), 5)
+    _chunked_run(str(tmp_path / "run"), [1000] * gens, updates, wall)
+    r = fit(chunk_table(str(tmp_path / "run")))
+    assert not r["separable"] and r["partly_separable"] and r["chunks_unlike_the_median"] == 2
+    assert r["update_us"] == pytest.approx(300, rel=1e-6) and r["updates_per_s_per_seed"] == pytest.approx(1e4 / 3)
+    assert r["rest_of_chunk_s"] == pytest.approx(10.04, rel=1e-6)
+    assert r["rest_of_chunk"] == {"steps": 5000, "generations": 5} and "step_ms" not in r
+    main([str(tmp_path / "run")])
+    assert "partly separable: 2 of 5 chunks" in capsys.readouterr().out
 
 
 def test_device_call_starts_a_slice_waits_for_it_and_packs_its_runs(tmp_path):

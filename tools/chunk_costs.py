@@ -11,7 +11,10 @@ with the most. A least-squares fit over the chunks after the first (which compil
 
 gives the three costs on the card the run was made on, with R^2. Where every chunk did the same work (Ant Maze's
 EvoRainbow-Exp: 10 generations of 1,000 steps and 6,000 updates each) the three cannot be told apart; the fit then
-says so and gives the chunks' median time alone. A chunk that also saved a checkpoint or ran the final test is
+says so and gives the chunks' median time alone. Where only some of the three vary from chunk to chunk (Ant Maze's
+EvoRainbow: every chunk 10,000 steps and 10 generations, a few with fewer updates when every seed drew the
+surrogate), the fit gives the cost of those that vary and, as one figure, the rest of a chunk (the work that is the
+same in every chunk): ``partly separable``. A chunk that also saved a checkpoint or ran the final test is
 slower; the largest residual shows how much.
 
 The TensorBoard file is not landed with the results (it can be large); run this on the copy that came back from the
@@ -93,6 +96,36 @@ def chunk_table(run_dir: str, gens_per_chunk: int | None = None) -> list[dict]:
     return rows
 
 
+_COSTS = (("steps", "step_ms", 1e3), ("updates", "update_us", 1e6), ("generations", "generation_ms", 1e3))
+
+
+def _partial_fit(X: np.ndarray, y: np.ndarray) -> dict:
+    """The costs of the columns that vary over the chunks, with one intercept for the work every chunk does alike
+    (the columns that do not vary): empty where that is not determined either (nothing varies, or what varies
+    varies together)."""
+    varying = [i for i in range(3) if np.ptp(X[:, i]) > 0]
+    if not varying:
+        return {}
+    A = np.column_stack([X[:, varying], np.ones(len(y))])
+    scale = np.abs(A).max(axis=0)
+    coef, _, rank, _ = np.linalg.lstsq(A / scale, y, rcond=None)
+    if rank < len(varying) + 1:
+        return {}
+    coef = coef / scale
+    residual = y - A @ coef
+    out = {"partly_separable": True, "rest_of_chunk_s": float(coef[-1]),
+           "rest_of_chunk": {_COSTS[i][0]: float(X[0, i]) for i in range(3) if i not in varying},
+           "chunks_unlike_the_median": int(sum(any(X[k, i] != np.median(X[:, i]) for i in varying)
+                                               for k in range(len(y)))),
+           "r2": float(1 - (residual ** 2).sum() / ((y - y.mean()) ** 2).sum()),
+           "largest_residual_s": float(np.abs(residual).max())}
+    for j, i in enumerate(varying):
+        out[_COSTS[i][1]] = float(coef[j] * _COSTS[i][2])
+    if 1 in varying and coef[varying.index(1)] > 0:
+        out["updates_per_s_per_seed"] = float(1 / coef[varying.index(1)])
+    return out
+
+
 def fit(rows: list[dict]) -> dict:
     """Least squares of the chunks' seconds on their steps, updates and generations."""
     if len(rows) < 3:
@@ -107,6 +140,7 @@ def fit(rows: list[dict]) -> dict:
     coef, _, rank, _ = np.linalg.lstsq(X / scale, y, rcond=None)
     if rank < 3:
         out["separable"] = False
+        out.update(_partial_fit(X, y))
         return out
     coef = coef / scale
     residual = y - X @ coef
@@ -130,6 +164,16 @@ def main(argv=None):
         print(f"| {a.run_dir} | {result['chunks']} | {result['median_chunk_s']:.2f} s | {result['step_ms']:.3f} ms | "
               f"{result['update_us']:.1f} us ({result['updates_per_s_per_seed']:,.0f}) | "
               f"{result['generation_ms']:.2f} ms | {result['r2']:.4f} | {result['largest_residual_s']:.2f} s |")
+    elif result.get("partly_separable"):
+        step = f"{result['step_ms']:.3f} ms" if "step_ms" in result else ""
+        update = (f"{result['update_us']:.1f} us ({result['updates_per_s_per_seed']:,.0f})"
+                  if "updates_per_s_per_seed" in result else "")
+        gen = f"{result['generation_ms']:.2f} ms" if "generation_ms" in result else ""
+        rest = ", ".join(f"{v:,.0f} {k}" for k, v in result["rest_of_chunk"].items())
+        print(f"| {a.run_dir} | {result['chunks']} | {result['median_chunk_s']:.2f} s | {step} | {update} | {gen} | "
+              f"{result['r2']:.4f} | {result['largest_residual_s']:.2f} s |")
+        print(f"partly separable: {result['chunks_unlike_the_median']} of {result['chunks']} chunks differ from the "
+              f"median chunk; the rest of a chunk ({rest}, alike in every chunk) took {result['rest_of_chunk_s']:.2f} s")
     else:
         print(f"| {a.run_dir} | {result['chunks']} | {result['median_chunk_s']:.2f} s | every chunk did the same work "
               f"({result['steps_per_chunk']:,.0f} steps, {result['updates_per_chunk']:,.0f} updates): not separable "

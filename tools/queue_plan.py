@@ -44,10 +44,16 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def plan(preset_config, theta: float, episode_length: int, fill: float = 1.0, gen_steps: float | None = None) -> dict:
+def plan(preset_config, theta: float, episode_length: int, fill: float = 1.0, gen_steps: float | None = None,
+         seeds: int = 1) -> dict:
     """Expected generations, sequential steps and updates of one run (see the module docstring); ``fill`` is the
     share of the planned frames per generation that a real generation stores, ``gen_steps`` the sequential steps
-    a generation after the warm-up lasts where that is not the episode length (episodes that end early)."""
+    a generation after the warm-up lasts where that is not the episode length (episodes that end early).
+
+    ``update_spread`` is what ``seeds`` vmapped seeds' surrogate coins cost the learner: each seed trains on the
+    frames it stored, and the vmapped update loop runs as long as the seed with the most. A seed's coin is
+    independent of the others', so a generation's most is a real generation's frames unless every seed drew the
+    surrogate, (1 - theta)^seeds: the spread is that expected most over one seed's mean."""
     if not 0.0 < fill <= 1.0:
         raise ValueError(f"fill must be in (0, 1] (the share of a generation's planned frames it stores), got {fill}")
     if gen_steps is not None and not 0 < gen_steps <= episode_length:
@@ -63,6 +69,8 @@ def plan(preset_config, theta: float, episode_length: int, fill: float = 1.0, ge
     surrogate_on = N > 0 and sur.source != "none" and sur.form == "hstep" and sur.usage == "generation"
     short = N * min(sur.horizon, T) + explorers
     per_gen = theta * real + (1 - theta) * short if surrogate_on else real
+    all_short = (1 - theta) ** max(int(seeds), 1) if surrogate_on else 0.0
+    spread = ((1 - all_short) * real + all_short * short) / per_gen
     # The RL warm-up: only the E explorers play (random actions), nobody is tested after the first generation,
     # nothing trains; E explorers in parallel store E frames a step, so it costs its frames / E steps.
     warm = min(c.warmup_frames, c.frames) if c.num_envs else 0
@@ -72,7 +80,8 @@ def plan(preset_config, theta: float, episode_length: int, fill: float = 1.0, ge
     steps = gens * T if N else tests * T + (gens - tests) * W
     if gen_steps is not None:
         steps = int(round(gens * gen_steps))
-    return {"frames_per_generation": per_gen, "generations": warm_gens + gens, "warmup_generations": warm_gens,
+    return {"frames_per_generation": per_gen, "update_spread": spread,
+            "generations": warm_gens + gens, "warmup_generations": warm_gens,
             "sequential_steps": warm_steps + steps, "updates": max(c.frames - max(c.warmup_frames, c.learning_starts), 0)}
 
 
@@ -168,9 +177,10 @@ def main():
                         "where episodes end early "
                         "(MinAtar: a generation lasts until its longest episode ends, far short of the 10,000-step "
                         "limit; --measure gives it); one episode length where not given")
-    p.add_argument("--spread", type=float, default=1.0,
+    p.add_argument("--spread", type=float, default=None,
                    help="learner time multiplier for vmapped seeds that store different frames a generation "
-                        "(--measure's update spread)")
+                        "(--measure's update spread); default: what the run's surrogate coins give at its seed "
+                        "count (1 without a surrogate; EvoRainbow, theta 0.6, 5 seeds: 1.35, measured 1.38)")
     a = p.parse_args()
     if a.measure:
         print("| run | seeds | generations (of them warm-up) | frames per generation after warm-up | planned | fill "
@@ -210,7 +220,8 @@ def main():
             # a run's own measured value first (fill and generation length differ by algorithm), then its env's
             r = plan(config, float(getattr(hp, "theta", 1.0)), T,
                      fills.get(name, fills.get(env, fills.get("default", 1.0))),
-                     gen_steps.get(name, gen_steps.get(env, gen_steps.get("default"))))
+                     gen_steps.get(name, gen_steps.get(env, gen_steps.get("default"))),
+                     seeds=len(_flag(flags, "--seeds", ["0"], many=True)))
         except ValueError as e:
             p.error(f"--fill or --gen-steps for {env!r}: {e}")
         rate = rates.get(algo, rates.get("default"))
@@ -218,7 +229,8 @@ def main():
         if ms is None:
             p.error(f"--ms-per-step has no value for env {env!r} (give '{env}=MS' or 'default=MS')")
         env_s = r["sequential_steps"] * ms / 1e3
-        learn_s = a.spread * r["updates"] / rate if rate else float("nan")
+        spread = a.spread if a.spread is not None else r["update_spread"]
+        learn_s = spread * r["updates"] / rate if rate else float("nan")
         total += env_s + learn_s
         expected = a.overhead * (env_s + learn_s)
         fits = "yes" if expected <= a.session_s else "no: needs a cheaper step or update"
