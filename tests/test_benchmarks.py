@@ -821,3 +821,33 @@ def test_land_runs_lands_the_chunk_costs_fitted_from_the_tensorboard_file_left_b
     # one chunk after the first is too few to fit: the run lands without them, and the script says why
     assert not (tmp_path / "results" / "short" / "chunk_costs.json").exists()
     assert "no chunk costs for short: 1 whole chunks" in capsys.readouterr().out
+
+
+def test_campaign_queue_prints_the_lines_not_yet_landed_in_full(tmp_path, capsys):
+    from tools.campaign_queue import main, pending
+
+    def landed(family, name, frames, reached=None):
+        d = tmp_path / "results" / family / name
+        d.mkdir(parents=True)
+        (d / "config.json").write_text(json.dumps({"config": {"frames": frames}}))
+        if reached is not None:
+            (d / "final.json").write_text(json.dumps({"frames": reached}))
+
+    landed("maze", "done", 1000, [1000, 1004])               # every seed at the budget (the last generation's overshoot)
+    landed("maze", "short", 1000, [1000, 889])               # one seed cut off
+    landed("maze", "paused", 1000)                           # no final.json: paused when the device time ran out
+    landed("superseded/old-task", "old", 1000, [1000])       # superseded results do not count
+    queue = tmp_path / "q.queue"
+    queue.write_text("done --env a\nshort --env a --seeds 0 1\n\npaused --env b\nold --env c\nnew --env d\n"
+                     "too-long --env e\n")
+    lines, report = pending([str(queue)], str(tmp_path / "results"), skip="^too-")
+    assert lines == ["short --env a --seeds 0 1", "paused --env b", "old --env c", "new --env d"]
+    assert report == ["done: done (landed)", "short: partial, run again", "paused: partial, run again",
+                      "too-long: skipped (--skip)"]
+    main([str(queue), "--results", str(tmp_path / "results")])
+    out = capsys.readouterr()
+    assert out.out.splitlines() == lines + ["too-long --env e"] and "5 line(s) to run" in out.err
+    for argv, says in (([str(tmp_path / "none.queue")], "does not exist"), ([str(queue), "--skip", "("], "--skip")):
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert says in capsys.readouterr().err
