@@ -771,6 +771,11 @@ def test_chunk_costs_gives_the_update_cost_when_only_the_updates_vary(tmp_path, 
     assert r["rest_of_chunk"] == {"steps": 5000, "generations": 5} and "step_ms" not in r
     main([str(tmp_path / "run")])
     assert "partly separable: 2 of 5 chunks" in capsys.readouterr().out
+    # Steps and updates that vary only together (every generation as many updates as steps) stay unseparated.
+    steps = np.where(np.arange(gens) < 15, 1000, 500)
+    _chunked_run(str(tmp_path / "together"), steps, steps * 6, wall)
+    r = fit(chunk_table(str(tmp_path / "together")))
+    assert not r["separable"] and r["varies_together"] is True and "partly_separable" not in r
 
 
 def test_device_call_starts_a_slice_waits_for_it_and_packs_its_runs(tmp_path):

@@ -110,7 +110,7 @@ def _partial_fit(X: np.ndarray, y: np.ndarray) -> dict:
     scale = np.abs(A).max(axis=0)
     coef, _, rank, _ = np.linalg.lstsq(A / scale, y, rcond=None)
     if rank < len(varying) + 1:
-        return {}
+        return {"varies_together": True}
     coef = coef / scale
     residual = y - A @ coef
     out = {"partly_separable": True, "rest_of_chunk_s": float(coef[-1]),
@@ -175,7 +175,9 @@ def main(argv=None):
         print(f"partly separable: {result['chunks_unlike_the_median']} of {result['chunks']} chunks differ from the "
               f"median chunk; the rest of a chunk ({rest}, alike in every chunk) took {result['rest_of_chunk_s']:.2f} s")
     else:
-        print(f"| {a.run_dir} | {result['chunks']} | {result['median_chunk_s']:.2f} s | every chunk did the same work "
+        what = ("every chunk did the same work" if not result.get("varies_together")
+                else "what varies between chunks varies in proportion")
+        print(f"| {a.run_dir} | {result['chunks']} | {result['median_chunk_s']:.2f} s | {what} "
               f"({result['steps_per_chunk']:,.0f} steps, {result['updates_per_chunk']:,.0f} updates): not separable "
               "| | | | |")
     if a.out:
