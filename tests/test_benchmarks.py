@@ -605,6 +605,27 @@ def test_device_slice_checkpoint_every_overrides_the_queue_line(tmp_path):
     assert bad.returncode == 2 and "CHECKPOINT_EVERY" in bad.stdout and "'-1'" in bad.stdout
 
 
+def test_device_slice_runs_its_tail_work_in_the_time_left(tmp_path):
+    # No run in the queue; two tail jobs: one fits the 300 s slice and writes into its TAIL_OUT, one does not start.
+    tail = tmp_path / "tail.txt"
+    tail.write_text("hello 1 echo hi > $TAIL_OUT/x.txt; echo said-hi; exit 3\n\nbig 100000 echo never\n")
+    cmd, env = _slice(tmp_path, "", TAIL=str(tail))
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "[hello] said-hi" in done.stdout and "== tail hello: exit 3" in done.stdout
+    assert "== tail big: not started" in done.stdout and "never" not in done.stdout
+    out = tmp_path / "runs" / "hello"
+    assert (out / "x.txt").read_text() == "hi\n" and "said-hi" in (out / "log.txt").read_text()
+    assert not (tmp_path / "runs" / "big").exists()
+    for bad_tail, says in (("x ten echo", "SECONDS must be"), ("x 5", "no COMMAND")):
+        tail.write_text(bad_tail + "\n")
+        bad = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+        assert bad.returncode == 2 and says in bad.stdout, bad_tail
+    env["TAIL"] = str(tmp_path / "none.txt")
+    bad = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "does not exist" in bad.stdout
+
+
 def test_land_runs_copies_finished_results_only_and_never_overwrites_silently(tmp_path, capsys):
     import gzip
     import tarfile

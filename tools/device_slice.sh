@@ -17,6 +17,11 @@
 #     resumes keep it. On a lent machine the periodic saves guard nothing that outlives it and cost GPU time:
 #     the replay buffers of 5 Ant Maze seeds took 1.0-3.4 s a save, 13% of session 29's TD3 run (53 saves at
 #     --checkpoint-every 4)
+#   TAIL=FILE: short work for the slice's time left after the queue, one job a line, "NAME SECONDS COMMAND...":
+#     each runs (with bash -c, under a timeout of the time left) only if at least SECONDS are left, with
+#     TAIL_OUT=RUNS/NAME made for what it writes, which is packed with the runs (no config.json there, so
+#     tools/land_runs.py leaves it alone); its output goes to RUNS/NAME/log.txt and, prefixed, to this log. E.g.
+#     "peer-evorl 330 python3 benchmarks/peer_evorl.py --frames 50000 --jerl --max-s 150 --out \$TAIL_OUT/peer.json"
 # QUEUE_FILE: one run per line, "NAME jerl-train-flags..." (e.g. "td3-ant --env ant --algo td3 --seeds 0 1 2").
 # Each slice works down the queue: a run with RUNS/NAME/final.json is done; one with RUNS/NAME/config.json is
 # resumed; otherwise started. Each gets the time left (minus a margin for packing) as --max-wall-s, so it pauses
@@ -44,6 +49,15 @@ fresh_min_for() {  # NAME: the seconds a new run of that name needs left
   for pair in $fresh_spec; do [ "${pair%%=*}" = "$1" ] && value=${pair#*=}; done
   echo $value
 }
+tail_file=${TAIL-}
+[ -z "$tail_file" ] || [ -f "$tail_file" ] || { echo "TAIL file '$tail_file' does not exist"; exit 2; }
+if [ -n "$tail_file" ]; then
+  while read -r name seconds cmd; do
+    [ -z "$name" ] && continue
+    case $seconds in ''|*[!0-9]*) echo "TAIL line '$name $seconds ...': SECONDS must be a whole number"; exit 2;; esac
+    [ -n "$cmd" ] || { echo "TAIL line '$name $seconds': no COMMAND"; exit 2; }
+  done < "$tail_file"
+fi
 ckpt_every=${CHECKPOINT_EVERY-}
 case $ckpt_every in *[!0-9]*) echo "CHECKPOINT_EVERY must be a whole number of chunks (0: only at a pause or the end), got '$ckpt_every'"; exit 2;; esac
 start=$(date +%s); margin=25
@@ -81,5 +95,18 @@ while read -r name flags; do
   while [ "$(running)" -ge "$jobs" ]; do sleep 2; done
 done < "$queue"
 while [ "$(running)" -gt 0 ]; do sleep 2; done
+if [ -n "$tail_file" ]; then
+  while read -r name seconds cmd; do
+    [ -z "$name" ] && continue
+    left=$(( budget - ($(date +%s) - start) - margin ))
+    if [ "$left" -lt "$seconds" ]; then echo "== tail $name: not started, ${left} s left < its ${seconds} s"; continue; fi
+    mkdir -p "$runs/$name"
+    echo "== tail $name: $cmd (timeout ${left} s)"
+    TAIL_OUT=$runs/$name timeout "$left" bash -c "$cmd" < /dev/null 2>&1 | tee "$runs/$name/log.txt" \
+      | grep --line-buffered -vE "warn|Brax System|Failed to import|slow_operation|Constant folding|^$" \
+      | sed -u "s/^/[$name] /"
+    echo "== tail $name: exit ${PIPESTATUS[0]}"
+  done < "$tail_file"
+fi
 pkill -P $packer 2>/dev/null; kill $packer 2>/dev/null
 [ -z "$pack_dir" ] || { pack && echo "packed $(du -h $pack_dir/runs.tgz | cut -f1)"; }
