@@ -101,8 +101,8 @@ _COSTS = (("steps", "step_ms", 1e3), ("updates", "update_us", 1e6), ("generation
 
 def _partial_fit(X: np.ndarray, y: np.ndarray) -> dict:
     """The costs of the columns that vary over the chunks, with one intercept for the work every chunk does alike
-    (the columns that do not vary): empty where that is not determined either (nothing varies, or what varies
-    varies together)."""
+    (the columns that do not vary, and any fixed cost of a chunk). Empty where nothing varies; only
+    ``varies_together`` where what varies does so in proportion, so no cost is determined."""
     varying = [i for i in range(3) if np.ptp(X[:, i]) > 0]
     if not varying:
         return {}
