@@ -295,7 +295,7 @@ def run_jerl(a) -> dict:
             "config": config.to_dict()}
 
 
-def main():
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="ant")
     p.add_argument("--backend", default="mjx",
@@ -325,7 +325,11 @@ def main():
                    help="stop EvoRL's timed loop after the iteration that passes this many seconds (0: run to "
                         "--frames); its frames/s is then over the iterations that ran, and the JSON says so")
     p.add_argument("--out", default=None)
-    a = p.parse_args()
+    return p
+
+
+def main():
+    a = parser().parse_args()
     if a.tiny:
         a.hidden, a.episode_length, a.learning_starts, a.frames = [32, 32], 100, 1, 3_000
         a.eval_episodes = min(a.eval_episodes, 4)

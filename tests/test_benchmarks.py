@@ -877,3 +877,27 @@ def test_campaign_queue_prints_the_lines_not_yet_landed_in_full(tmp_path, capsys
         with pytest.raises(SystemExit):
             main(argv)
         assert says in capsys.readouterr().err
+
+
+def test_the_short_work_tail_file_names_scripts_flags_and_xla_flags_that_exist():
+    # tools/short-work.tail runs at the end of a device slice: a typo there costs device time, so each line is
+    # checked here as far as a CPU can: its fields, the scripts it calls, their arguments, and every XLA flag it
+    # sets (XLA aborts on a flag its build does not know; this jaxlib's parser knows the GPU flags too).
+    import shlex
+    from benchmarks.peer_evorl import parser
+    lines = [line.split(None, 2) for line in open(os.path.join(ROOT, "tools", "short-work.tail")) if line.strip()]
+    assert lines and all(len(f) == 3 and f[1].isdigit() for f in lines), lines
+    for name, seconds, cmd in lines:
+        words = shlex.split(cmd.replace("$TAIL_OUT", "/tmp/tail-out"))
+        scripts = [w for w in words if w.endswith((".py", ".sh"))]
+        assert scripts and all(os.path.exists(os.path.join(ROOT, w)) for w in scripts), (name, scripts)
+        if scripts[0] == "benchmarks/peer_evorl.py":
+            a = parser().parse_args(words[words.index(scripts[0]) + 1:])
+            assert a.max_s > 0 and a.jerl and a.out.startswith("/tmp/tail-out/"), name
+        for word in words:
+            if word.startswith("XLA_SETS="):
+                for flag_set in word.split("=", 1)[1].split("|"):
+                    done = subprocess.run([sys.executable, "-c", "import jax; jax.numpy.ones(1).block_until_ready()"],
+                                          env=dict(os.environ, XLA_FLAGS=flag_set), capture_output=True, text=True,
+                                          timeout=120)
+                    assert done.returncode == 0, (flag_set, done.stderr[-300:])
