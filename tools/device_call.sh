@@ -10,9 +10,9 @@
 # before the call, less the seconds the install line took (`$((N - SECONDS))` on the call's command line). The
 # slice gets BUDGET_S less 170 s: a call costs about 60 s more than its command (the machine's start, the
 # transfers), and the last wait-and-pack call about 110 s.
-# Environment: FRESH_MIN_S (device_slice.sh's: "NAME=S ... default=S"), CHECKPOINT_EVERY (default 0: nothing on a
-# lent machine outlives it), RUNS (default /tmp/runs), WAIT_S (default 570), OUT (where runs.tgz goes; the device
-# tool sets it).
+# Environment: TAIL (device_slice.sh's: short jobs for the time the queue leaves), FRESH_MIN_S (device_slice.sh's:
+# "NAME=S ... default=S"), CHECKPOINT_EVERY (default 0: nothing on a lent machine outlives it), RUNS (default
+# /tmp/runs), WAIT_S (default 570), OUT (where runs.tgz goes; the device tool sets it).
 set -u
 mode=${1:-}
 wait_s=${WAIT_S:-570}
@@ -29,7 +29,9 @@ case $mode in
     slice=$(( $2 - 170 - SECONDS ))
     [ "$slice" -gt 0 ] || { echo "BUDGET_S $2 leaves no time for a slice (it needs more than 170 s)"; exit 2; }
     mkdir -p "$runs"
+    [ -z "${TAIL:-}" ] || [ -f "$TAIL" ] || { echo "TAIL file '$TAIL' does not exist"; exit 2; }
     echo "slice of $slice s over $3:"; cat "$3"
+    [ -z "${TAIL:-}" ] || { echo "then, in the time left (TAIL):"; cat "$TAIL"; }
     # PACK_DIR empty: the slice packs nothing itself (a call's $OUT is gone once it returns); each call packs below
     CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-0} PACK_DIR= RUNS=$runs \
       setsid nohup bash "$here/device_slice.sh" "$slice" "$3" > "$log" 2>&1 < /dev/null &
