@@ -805,15 +805,19 @@ def test_device_call_starts_a_slice_waits_for_it_and_packs_its_runs(tmp_path):
     queue.write_text("tiny --env point --algo td3 --frames 600 --seeds 0\n")
     out = tmp_path / "out"
     out.mkdir()
-    env = dict(os.environ, RUNS=str(tmp_path / "runs"), OUT=str(out), WAIT_S="280")
+    tail = tmp_path / "tail.txt"          # short work after the queue, packed with the runs
+    tail.write_text("after 1 echo tail-ran > $TAIL_OUT/t.txt\n")
+    env = dict(os.environ, RUNS=str(tmp_path / "runs"), OUT=str(out), WAIT_S="280", TAIL=str(tail))
     env.pop("PACK_DIR", None)
     script = os.path.join(ROOT, "tools", "device_call.sh")
     done = subprocess.run(["bash", script, "start", "500", str(queue)], env=env, capture_output=True, text=True,
                           timeout=400)
     assert done.returncode == 0, done.stdout + done.stderr
     assert "(the slice has ended)" in done.stdout and "== tiny:" in done.stdout
+    assert "then, in the time left (TAIL):" in done.stdout and "== tail after: exit 0" in done.stdout
     with tarfile.open(out / "runs.tgz") as tar:
         names = tar.getnames()
+        assert tar.extractfile("runs/after/t.txt").read() == b"tail-ran\n"
     assert "runs/tiny/final.json" in names and not any("checkpoints" in n for n in names)
     assert not (tmp_path / "runs.tgz").exists()   # only the call packs; the slice it started packs nothing
     # the run was saved once, at its end (CHECKPOINT_EVERY defaults to 0 here)
@@ -824,6 +828,10 @@ def test_device_call_starts_a_slice_waits_for_it_and_packs_its_runs(tmp_path):
                        (["start", "500", str(tmp_path / "none")], "does not exist"), (["go"], "usage")):
         bad = subprocess.run(["bash", script, *args], env=env, capture_output=True, text=True, timeout=60)
         assert bad.returncode == 2 and says in bad.stdout, args
+    env["TAIL"] = str(tmp_path / "no-tail.txt")
+    bad = subprocess.run(["bash", script, "start", "500", str(queue)], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and "TAIL file" in bad.stdout and "does not exist" in bad.stdout
 
 
 def test_land_runs_lands_the_chunk_costs_fitted_from_the_tensorboard_file_left_behind(tmp_path, capsys):
