@@ -639,17 +639,21 @@ def test_land_runs_copies_finished_results_only_and_never_overwrites_silently(tm
         (d / "metrics.csv").write_text("frames\n400\n")
         if finished:
             (d / "final.json").write_text('{"frames": [400]}')
+    (runs / "peer").mkdir()                        # a slice's TAIL work: named, left alone
+    (runs / "peer" / "peer.json").write_text("{}")
     tarball = tmp_path / "runs.tgz"
     with tarfile.open(tarball, "w:gz") as tar:
         tar.add(runs, arcname="runs")
     dest = tmp_path / "results"
     assert land(str(tarball), str(dest)) == ["done"]
+    said = capsys.readouterr().out
+    assert "not a run, left alone: runs/peer (peer.json)" in said and not (dest / "peer").exists()
     # metrics.csv lands gzipped, its bytes as they were
     assert sorted(p.name for p in (dest / "done").iterdir()) == ["config.json", "final.json", "metrics.csv.gz"]
     packed = dest / "done" / "metrics.csv.gz"
     assert gzip.decompress(packed.read_bytes()) == b"frames\n400\n"
     assert not (dest / "paused").exists()
-    assert "skipped paused: not finished" in capsys.readouterr().out
+    assert "skipped paused: not finished" in said
     # landing the same files again changes nothing (not a byte of the gzip: no time or name in its header); other
     # contents are refused, and nothing is copied
     first = packed.read_bytes()

@@ -88,12 +88,23 @@ def run_folders(root: str) -> dict[str, str]:
     return found
 
 
+def _work_folders(root: str) -> list[str]:
+    """The folders one level inside the tarball's top folder (RUNS/NAME), whatever they hold."""
+    tops = [os.path.join(root, d) for d in os.listdir(root) if os.path.isdir(os.path.join(root, d))]
+    return [os.path.join(t, d) for t in tops for d in os.listdir(t)
+            if os.path.isdir(os.path.join(t, d)) and d != "jax-cache"]
+
+
 def land(tarball: str, dest: str, names: list[str] | None = None, replace: bool = False) -> list[str]:
     """Copies the finished runs; returns the names landed. Raises SystemExit with one line on a conflict."""
     with tempfile.TemporaryDirectory() as tmp:
         with tarfile.open(tarball) as tar:
             tar.extractall(tmp, filter="data")
         runs = run_folders(tmp)
+        for folder in sorted(set(_work_folders(tmp)) - set(runs.values())):
+            files = sorted(os.listdir(folder))
+            print(f"not a run, left alone: {os.path.relpath(folder, tmp)} ({', '.join(files)}): a slice's TAIL work? "
+                  "copy what it wrote by hand")
         if names:
             missing = [n for n in names if n not in runs]
             if missing:
