@@ -15,7 +15,7 @@ EVORAINBOW_TASKS = {
     "ant": (0.2, 1e-4, 0.1),
     "swimmer": (0.4, 1e-3, 0.3),
     "walker2d": (0.6, 1e-1, 0.1),
-    "humanoid": (0.8, 1e-2, 0.1),
+    "humanoid": (0.8, 1e-2, 0.1),   # the release's theta (its README: "theta 0.8 in Humanoid"); Table 8 prints p 0.2
     # Table 8 (the point mazes never use the surrogate: p = 1; Ant Maze does)
     "trap-maze": (1.0, 1e-5, 0.6),
     "wall-task": (1.0, 1e-3, 1.0),
