@@ -237,7 +237,8 @@ def run_evorl(a, cfg: dict) -> dict:
     updates = int(sum(n_updates))
     return {
         "frames": frames, "iterations": iters, "wall_s": wall, "frames_per_s": frames / wall,
-        "stopped_by_max_s": stopped_by_max_s, "setup_s": setup_s, "warmup_s_incl_compile": warmup_s, "warmup_iterations": warm,
+        "stopped_by_max_s": stopped_by_max_s, "setup_s": setup_s, "warmup_s_incl_compile": warmup_s,
+        "warmup_iterations": warm,
         "iteration_s": per_iter, "pop_episode_length_mean": ep_len,
         "rl_updates_per_iteration": n_updates,
         # Per EvoRL update: one step of the shared critic (on L batches) and one step of each of the L actors.

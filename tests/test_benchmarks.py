@@ -922,6 +922,7 @@ def test_every_committed_queue_line_parses_into_a_valid_run_and_names_are_unique
     import glob
     from unittest import mock
     from jerl import cli
+    from tools.queue_plan import _flag
     seen = {}
     for queue in sorted(glob.glob(os.path.join(ROOT, "tools", "*.queue"))):
         for line in open(queue):
@@ -938,10 +939,7 @@ def test_every_committed_queue_line_parses_into_a_valid_run_and_names_are_unique
                 return None, {}
             with mock.patch("jerl.train.train", stub):
                 cli.main(["train", *flags, "--no-progress"])
-            assert built["config"].env == cli_flag(flags, "--env") and built["seeds"], (queue, name)
+            assert built["config"].env == _flag(flags, "--env") and built["seeds"], (queue, name)
     capsys.readouterr()
     assert len(seen) >= 40, len(seen)
 
-
-def cli_flag(flags, name):
-    return flags[flags.index(name) + 1]

@@ -99,6 +99,19 @@ def chunk_table(run_dir: str, gens_per_chunk: int | None = None) -> list[dict]:
 _COSTS = (("steps", "step_ms", 1e3), ("updates", "update_us", 1e6), ("generations", "generation_ms", 1e3))
 
 
+def _least_squares(A: np.ndarray, y: np.ndarray):
+    """Least squares of ``y`` on the columns of ``A``, scaled to one so that the rank test does not depend on their
+    units: ``(coefficients, R^2, largest residual)``, or None where the columns do not determine them."""
+    scale = np.abs(A).max(axis=0)
+    scale[scale == 0] = 1.0
+    coef, _, rank, _ = np.linalg.lstsq(A / scale, y, rcond=None)
+    if rank < A.shape[1]:
+        return None
+    coef = coef / scale
+    residual = y - A @ coef
+    return coef, float(1 - (residual ** 2).sum() / ((y - y.mean()) ** 2).sum()), float(np.abs(residual).max())
+
+
 def _partial_fit(X: np.ndarray, y: np.ndarray) -> dict:
     """The costs of the columns that vary over the chunks, with one intercept for the work every chunk does alike
     (the columns that do not vary, and any fixed cost of a chunk). Empty where nothing varies; only
@@ -106,19 +119,15 @@ def _partial_fit(X: np.ndarray, y: np.ndarray) -> dict:
     varying = [i for i in range(3) if np.ptp(X[:, i]) > 0]
     if not varying:
         return {}
-    A = np.column_stack([X[:, varying], np.ones(len(y))])
-    scale = np.abs(A).max(axis=0)
-    coef, _, rank, _ = np.linalg.lstsq(A / scale, y, rcond=None)
-    if rank < len(varying) + 1:
+    solved = _least_squares(np.column_stack([X[:, varying], np.ones(len(y))]), y)
+    if solved is None:
         return {"varies_together": True}
-    coef = coef / scale
-    residual = y - A @ coef
+    coef, r2, largest = solved
     out = {"partly_separable": True, "rest_of_chunk_s": float(coef[-1]),
            "rest_of_chunk": {_COSTS[i][0]: float(X[0, i]) for i in range(3) if i not in varying},
            "chunks_unlike_the_median": int(sum(any(X[k, i] != np.median(X[:, i]) for i in varying)
                                                for k in range(len(y)))),
-           "r2": float(1 - (residual ** 2).sum() / ((y - y.mean()) ** 2).sum()),
-           "largest_residual_s": float(np.abs(residual).max())}
+           "r2": r2, "largest_residual_s": largest}
     for j, i in enumerate(varying):
         out[_COSTS[i][1]] = float(coef[j] * _COSTS[i][2])
     if 1 in varying and coef[varying.index(1)] > 0:
@@ -134,19 +143,14 @@ def fit(rows: list[dict]) -> dict:
     y = np.array([r["seconds"] for r in rows], float)
     out = {"chunks": len(rows), "median_chunk_s": float(np.median(y)), "steps_per_chunk": float(np.median(X[:, 0])),
            "updates_per_chunk": float(np.median(X[:, 1]))}
-    # columns scaled to one, so that the rank test does not depend on their units
-    scale = np.abs(X).max(axis=0)
-    scale[scale == 0] = 1.0
-    coef, _, rank, _ = np.linalg.lstsq(X / scale, y, rcond=None)
-    if rank < 3:
+    solved = _least_squares(X, y)
+    if solved is None:
         out["separable"] = False
         out.update(_partial_fit(X, y))
         return out
-    coef = coef / scale
-    residual = y - X @ coef
+    coef, r2, largest = solved
     out.update(separable=True, step_ms=coef[0] * 1e3, update_us=coef[1] * 1e6, generation_ms=coef[2] * 1e3,
-               r2=float(1 - (residual ** 2).sum() / ((y - y.mean()) ** 2).sum()),
-               largest_residual_s=float(np.abs(residual).max()),
+               r2=r2, largest_residual_s=largest,
                updates_per_s_per_seed=float(1 / coef[1]) if coef[1] > 0 else float("nan"))
     return out
 
