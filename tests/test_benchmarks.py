@@ -906,6 +906,12 @@ def test_the_short_work_tail_file_names_scripts_flags_and_xla_flags_that_exist()
         if scripts[0] == "benchmarks/peer_evorl.py":
             a = parser().parse_args(words[words.index(scripts[0]) + 1:])
             assert a.max_s > 0 and a.jerl and a.out.startswith("/tmp/tail-out/"), name
+        if scripts[0] == "benchmarks/env_steps.py":
+            import envs
+            rest = words[words.index("--envs") + 1:]
+            named = rest[:next((i for i, w in enumerate(rest) if w.startswith("--")), len(rest))]
+            assert named and set(named) <= set(envs.names()), (name, named)
+            assert words[words.index("--out") + 1].startswith("/tmp/tail-out/"), name
         for word in words:
             if word.startswith("XLA_SETS="):
                 for flag_set in word.split("=", 1)[1].split("|"):
