@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import types
@@ -624,6 +625,50 @@ def test_device_slice_runs_its_tail_work_in_the_time_left(tmp_path):
     env["TAIL"] = str(tmp_path / "none.txt")
     bad = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "does not exist" in bad.stdout
+
+
+def test_device_slice_end_file_moves_the_end_earlier_never_later(tmp_path):
+    # A 300 s slice would start this run (FRESH_MIN_S 100); an end file 120 s from now leaves too little, so it is
+    # not started, and the tail job that needs 100 s is not either. An end file past the slice's own end, or one
+    # that is not a number, changes nothing: the run starts.
+    import time
+    tail = tmp_path / "tail.txt"
+    tail.write_text("later 100 echo never\n")
+    end_file = tmp_path / "slice.end"
+    cmd, env = _slice(tmp_path, "late --env point --algo td3 --frames 600 --seeds 0", FRESH_MIN_S="100",
+                      TAIL=str(tail), SLICE_END_FILE=str(end_file))
+    end_file.write_text(f"{int(time.time()) + 120}\n")
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "== late: not started" in done.stdout and "(100 s)" in done.stdout, done.stdout
+    assert "== tail later: not started" in done.stdout and not (tmp_path / "runs" / "late").exists()
+    for content in (f"{int(time.time()) + 100000}\n", "soon\n"):
+        end_file.write_text(content)
+        env["TAIL"] = ""
+        env["FRESH_MIN_S"] = "200"
+        ran = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+        assert ran.returncode == 0 and "== late: jerl train" in ran.stdout, (content, ran.stdout)
+        shutil.rmtree(tmp_path / "runs")
+
+
+def test_device_call_wait_left_s_ends_the_slice_by_the_device_time_left(tmp_path):
+    # `wait LEFT_S` writes the end that the device time left allows (LEFT_S less LAST_S from now) where the slice
+    # reads it, and waits at most LEFT_S less 30 s; a malformed LEFT_S is refused by name. No slice runs here.
+    import time
+    env = dict(os.environ, RUNS=str(tmp_path / "runs"), LAST_S="45")
+    env.pop("OUT", None)
+    env.pop("WAIT_S", None)
+    script = os.path.join(ROOT, "tools", "device_call.sh")
+    before = int(time.time())
+    done = subprocess.run(["bash", script, "wait", "400"], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "the slice ends within 355 s from now" in done.stdout and "waits up to 370 s" in done.stdout
+    assert "no slice is running" in done.stdout
+    end = int((tmp_path / "slice.end").read_text())
+    assert before + 355 <= end <= int(time.time()) + 355
+    for bad in (["wait", "soon"], ["wait", "-5"], ["wait", "1", "2"]):
+        refused = subprocess.run(["bash", script, *bad], env=env, capture_output=True, text=True, timeout=60)
+        assert refused.returncode == 2 and ("LEFT_S" in refused.stdout), (bad, refused.stdout)
 
 
 def test_land_runs_copies_finished_results_only_and_never_overwrites_silently(tmp_path, capsys):

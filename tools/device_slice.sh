@@ -22,6 +22,11 @@
 #     TAIL_OUT=RUNS/NAME made for what it writes, which is packed with the runs (no config.json there, so
 #     tools/land_runs.py leaves it alone); its output goes to RUNS/NAME/log.txt and, prefixed, to this log. E.g.
 #     "peer-evorl 330 python3 benchmarks/peer_evorl.py --frames 50000 --jerl --max-s 150 --out \$TAIL_OUT/peer.json"
+#   SLICE_END_FILE=FILE: where a later look at the device time left can move the slice's end earlier (never later):
+#     the file holds a time in seconds since the epoch, read before each run or tail job is started. A lent
+#     machine's first call costs 67-172 s more than its command (its start and the transfers), which BUDGET_S
+#     can only guess; tools/device_call.sh's `wait LEFT_S` writes the end the device time really leaves, so the
+#     slice starts nothing that would outlast it
 # QUEUE_FILE: one run per line, "NAME jerl-train-flags..." (e.g. "td3-ant --env ant --algo td3 --seeds 0 1 2").
 # Each slice works down the queue: a run with RUNS/NAME/final.json is done; one with RUNS/NAME/config.json is
 # resumed; otherwise started. Each gets the time left (minus a margin for packing) as --max-wall-s, so it pauses
@@ -61,6 +66,13 @@ fi
 ckpt_every=${CHECKPOINT_EVERY-}
 case $ckpt_every in *[!0-9]*) echo "CHECKPOINT_EVERY must be a whole number of chunks (0: only at a pause or the end), got '$ckpt_every'"; exit 2;; esac
 start=$(date +%s); margin=25
+seconds_left() {  # until the slice's end, less the margin: BUDGET_S from the start, or SLICE_END_FILE's if sooner
+  local end=$(( start + budget )) sooner
+  if [ -n "${SLICE_END_FILE:-}" ] && [ -f "$SLICE_END_FILE" ] && read -r sooner < "$SLICE_END_FILE"; then
+    case $sooner in ''|*[!0-9]*) ;; *) [ "$sooner" -lt "$end" ] && end=$sooner;; esac
+  fi
+  echo $(( end - $(date +%s) - margin ))
+}
 runs=${RUNS:-runs}; pack_dir=${PACK_DIR-${OUT:-}}
 mkdir -p "$runs"; runs=$(cd "$runs" && pwd)
 export JAX_COMPILATION_CACHE_DIR=$runs/jax-cache PYTHONUNBUFFERED=1
@@ -76,7 +88,7 @@ running() { jobs -rp | grep -vx "$packer" | wc -l; }   # runs in flight (the pac
 one() {  # NAME FLAGS...: start, resume or skip one run
   local name=$1; shift
   [ -f $runs/$name/final.json ] && { echo "== $name: done"; return; }
-  local left=$(( budget - ($(date +%s) - start) - margin ))
+  local left=$(seconds_left)
   [ $left -lt 60 ] && { echo "== $name: no time left in this slice"; return; }
   local args need=$(fresh_min_for $name)
   if [ -f $runs/$name/config.json ]; then args="--resume $runs/$name"
@@ -98,7 +110,7 @@ while [ "$(running)" -gt 0 ]; do sleep 2; done
 if [ -n "$tail_file" ]; then
   while read -r name seconds cmd; do
     [ -z "$name" ] && continue
-    left=$(( budget - ($(date +%s) - start) - margin ))
+    left=$(seconds_left)
     if [ "$left" -lt "$seconds" ]; then echo "== tail $name: not started, ${left} s left < its ${seconds} s"; continue; fi
     mkdir -p "$runs/$name"
     echo "== tail $name: $cmd (timeout ${left} s)"
