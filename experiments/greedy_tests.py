@@ -45,9 +45,11 @@ def read_tests(run_dir: str) -> dict[str, dict[int, list[dict]]]:
                 def num(key):
                     v = row.get(f"{who}_test_{key}", "")
                     return float(v) if v not in ("", None) else float("nan")
+                # a persistent test (Config.persistent_tests) names the row of the policy it tested
+                at = row.get(f"{who}_test_frames", "")
                 tests.setdefault(who, {}).setdefault(int(row["seed"]), []).append(
-                    {"frames": int(row["frames"]), "return": float(value), "distance": num("distance"),
-                     "success": num("success")})
+                    {"frames": int(float(at)) if at not in ("", None) else int(row["frames"]), "return": float(value),
+                     "distance": num("distance"), "success": num("success")})
     return tests
 
 

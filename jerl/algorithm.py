@@ -17,7 +17,8 @@ Batch layout of the one rollout per generation, B = N + E + 2 * n_test (+ N) (wi
 Population and explorer transitions are stored and counted; test and check episodes are neither. The RL actor's
 test is skipped (limit 0, metrics NaN) in warm-up generations after the first, the champion's until there is one,
 and both outside every ``test_every``-th generation. Persistent explorers (``explore_window``) play a window of
-the episodes carried in ``State.explorers`` instead of a fresh episode.
+the episodes carried in ``State.explorers`` instead of a fresh episode; with ``persistent_tests`` the RL actor's
+test slots likewise play a window of the test carried in ``State.test`` (``jerl.running_test``).
 """
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ import jax.numpy as jnp
 from flax import struct
 
 import envs
-from jerl import population
+from jerl import population, running_test
 from jerl.architectures import make_architecture
 from jerl.config import Config, HParams, validate
 from jerl.ea import make_ea
@@ -63,6 +64,7 @@ class State:
     visits: Any             # int32 [2, x bins, y bins]: steps the population (0) and RL explorers (1) spent in
                             # each bin since the start (() when config.visit_bins = 0)
     explorers: Any = ()     # Carried: the RL explorers' episodes in progress (() unless config.explore_window)
+    test: Any = ()          # RunningTest: the RL actor's test under way (() unless config.persistent_tests)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +81,9 @@ class Generation:
     ea_state: Any = None          # the EA's state the population was asked from
     master_losses: dict = dataclasses.field(default_factory=dict)   # EA-Master's gradient phase
     traj: Any = None              # the rollout
-    tested: Any = None            # the RL actor's test episodes were played
+    tested: Any = None            # the RL actor's test episodes were played (persistent tests: a test was due)
+    running_test: Any = None      # persistent tests: the test after this generation's window of it
+    test_done: Any = False        # persistent tests: its last episode ended this generation
     test_due: Any = True          # this generation plays tests at all (config.test_every)
     fitness: Any = None
     quality: dict = dataclasses.field(default_factory=dict)         # the surrogate's checked quality
@@ -192,7 +196,9 @@ class ERL:
                      frames=zero, rl_frames=zero, last_frames=zero, generation=zero,
                      # () when off: no leaf at all (checkpointers refuse zero-size arrays)
                      visits=jnp.zeros((2,) + self.visit_grid[3:], jnp.int32) if self.visit_grid else (),
-                     explorers=explorers)
+                     explorers=explorers,
+                     test=running_test.idle(self.env, self.genome_size, self.n_test)
+                     if self.config.persistent_tests else ())
 
     # ---- one generation ------------------------------------------------------------------------------------------
     def step(self, s: State, active=True):
@@ -261,23 +267,40 @@ class ERL:
         # on a task whose random explorer falls early (Ant) each test would cost a whole episode of sequential
         # steps for a few dozen frames of progress. Tests are never counted or stored, so nothing else changes.
         tested = (jnp.logical_not(g.warm) | (s.generation == 0)) & test_due
-        groups.append((jnp.tile(self._own_policy(s), (n_test, 1)), jnp.where(tested, T, 0)))
+        carried = s.explorers if cfg.explore_window else None
+        test = start = None
+        if cfg.persistent_tests:
+            # A due test begins unless one is under way; it starts from the resets that rollout() would draw for
+            # these slots from k_roll (its first split), as a synchronous test's episodes would.
+            start = tested & jnp.logical_not(jnp.any(s.test.running))
+            resets = jax.random.split(jax.random.split(k_roll)[0], self.batch_size)[N + E:N + E + n_test]
+            test = running_test.begin(s.test, start, self._own_policy(s), jax.vmap(self.env.reset)(resets))
+            groups.append((jnp.tile(test.policy, (n_test, 1)), jnp.where(test.running, cfg.explore_window, 0)))
+            carried = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), s.explorers, test.carried)
+        else:
+            groups.append((jnp.tile(self._own_policy(s), (n_test, 1)), jnp.where(tested, T, 0)))
         if N and cfg.surrogate.check_every:
             groups.append((g.samples, jnp.where(g.check, T, 0)))
         flat_genomes = jnp.concatenate([genomes for genomes, _ in groups])
-        limits = jnp.concatenate([jnp.full((genomes.shape[0],), lim, jnp.int32) for genomes, lim in groups])
+        limits = jnp.concatenate([jnp.broadcast_to(jnp.asarray(lim, jnp.int32), (genomes.shape[0],))
+                                  for genomes, lim in groups])
         limits = jnp.where(active, limits, 0)
         is_explorer = (jnp.arange(self.batch_size) >= N) & (jnp.arange(self.batch_size) < N + E)
         # Only the population's and explorers' steps are stored; the test and check episodes keep just their sums.
         traj = rollout(self.env, self._policy(s, flat_genomes, g.warm), k_roll, limits, T,
                        self.rl_hparams(s.hp).gamma, restart=is_explorer & cfg.restart_explorers, record=N + E,
-                       carried=s.explorers if cfg.explore_window else None, carried_from=N)
+                       carried=carried, carried_from=N)
+        test_done = False
+        if cfg.persistent_tests:
+            row_frames = s.frames + traj.valid[:, :N + E].sum().astype(jnp.int32)   # this generation's row's
+            test, test_done = running_test.advance(test, traj, slice(N + E, N + E + n_test), start, row_frames)
         learner = g.learner
         # A learner portfolio (CERL) learns from its explorers' returns which learner should explore next.
         if self.learner.observes:
             observed = self.learner.observe(learner, traj.returns[N:N + E])
             learner = jax.tree.map(lambda a, b: jnp.where(active & jnp.logical_not(g.warm), a, b), observed, learner)
-        return g.replace(traj=traj, tested=tested, test_due=test_due, learner=learner)
+        return g.replace(traj=traj, tested=tested, test_due=test_due, learner=learner, running_test=test,
+                         test_done=test_done)
 
     def _fitness(self, s: State, g: "Generation", k_states) -> "Generation":
         """3. Fitness: real returns, or the surrogate (with ``surrogate_check_every``, also its quality against
@@ -374,7 +397,8 @@ class ERL:
                          frames=s.frames + g.new_frames, rl_frames=g.rl_frames, last_frames=g.new_frames,
                          generation=s.generation + 1, visits=g.visits,
                          explorers=Carried.at_end(g.traj, slice(N, N + self.n_explore)) if self.config.explore_window
-                         else ())
+                         else (),
+                         test=g.running_test if self.config.persistent_tests else s.test)
 
     def _metrics(self, s: State, g: "Generation") -> dict:
         N, E, n_test = self.n_pop, self.n_explore, self.n_test
@@ -382,7 +406,8 @@ class ERL:
         tests = {}
         if n_test:
             rl_tests = slice(N + E + (n_test if N else 0), N + E + (2 * n_test if N else n_test))
-            tests = self._test_metrics(g.traj, rl_tests, "rl_test", valid=g.tested)
+            tests = (running_test.metrics(g.running_test, g.test_done, self.goal_info) if self.config.persistent_tests
+                     else self._test_metrics(g.traj, rl_tests, "rl_test", valid=g.tested))
             if N:
                 tests.update(self._test_metrics(g.traj, slice(N + E, N + E + n_test), "champion_test",
                                                 valid=s.has_champion & g.test_due))

@@ -57,6 +57,12 @@ class Config:
     num_test_episodes: int = 10      # uncounted test episodes for the champion and for the RL actor
     test_every: int = 1              # generations between those tests (NaN in between): each costs a whole
                                      # episode of sequential steps, which short explore windows would pay often
+    persistent_tests: bool = False   # (explore windows, no population) a test episode is played window by
+                                     # window beside the explorers, by the actor as it was when the test began,
+                                     # so it costs no sequential steps of its own; its metrics come on the row
+                                     # of the generation where its episodes ended, with rl_test_frames naming
+                                     # the row it tests (jerl.scores puts it back there). A test due while one
+                                     # is still going is skipped
     frames: int = 1_000_000          # stop at the first generation that reaches this many stored frames
     gens_per_chunk: int = 10         # generations per compiled chunk (logging happens between chunks)
     visit_bins: int = 0              # > 0: count where the population and RL explorers went, this many bins
@@ -204,7 +210,12 @@ def _check_run(c: Config) -> None:
     need_ints(c, "", ("buffer_size", "frames", "gens_per_chunk", "test_every"), 1)
     need_ints(c, "", ("num_envs", "num_test_episodes", "warmup_frames", "learning_starts", "visit_bins",
                       "explore_window"), 0)
-    need_bools(c, "", ("restart_explorers",))
+    need_bools(c, "", ("restart_explorers", "persistent_tests"))
+    # A persistent test goes on in the explorers' windows; with a population the rollout plays whole episodes
+    # anyway, so its tests already cost nothing beyond them.
+    need(not c.persistent_tests or (c.explore_window > 0 and c.ea.pop_size == 0), "persistent_tests",
+         c.persistent_tests, "False unless explore_window > 0 and ea.pop_size = 0 (a learner with explore windows "
+         "and no population)")
     # A window ends mid-episode; only a restarting explorer can carry on from there (a one-episode explorer's
     # generation ends with its episode).
     need(not c.explore_window or c.restart_explorers, "explore_window", c.explore_window,

@@ -27,14 +27,36 @@ QUANTITIES = ("return", "success")
 
 def read_metrics(path: str) -> dict[int, dict[str, np.ndarray]]:
     """``{seed: {column: array over generations}}`` from a metrics.csv or metrics.csv.gz (or the run folder holding
-    one)."""
+    one). A persistent test's metrics (``Config.persistent_tests``) are moved to the row they test."""
     runs: dict[int, dict[str, list]] = {}
     with open_metrics(path) as f:
         for row in csv.DictReader(f):
             per = runs.setdefault(int(row["seed"]), {})
             for k, v in row.items():
                 per.setdefault(k, []).append(_number(v))
-    return {seed: {k: np.asarray(v) for k, v in cols.items()} for seed, cols in runs.items()}
+    return {seed: tests_on_their_rows({k: np.asarray(v) for k, v in cols.items()}) for seed, cols in runs.items()}
+
+
+def tests_on_their_rows(cols: dict[str, np.ndarray], prefix: str = "rl_test") -> dict[str, np.ndarray]:
+    """A persistent test ends some generations after the one it tests; its row names that one's frames in
+    ``rl_test_frames``. Move its ``rl_test_*`` values there, so that every test sits on the row of the policy it
+    tested, as a synchronous test does (``on_grid`` then reads both alike). Columns without it are returned as
+    they are."""
+    at = cols.get(f"{prefix}_frames")
+    if at is None:
+        return cols
+    out = dict(cols)
+    names = [k for k in cols if k.startswith(prefix + "_") and k != f"{prefix}_frames"]
+    for k in names:
+        out[k] = np.full(len(cols["frames"]), np.nan)
+    for i in np.flatnonzero(~np.isnan(at)):
+        rows = np.flatnonzero(cols["frames"] == at[i])
+        if len(rows) != 1:
+            raise ValueError(f"{prefix}_frames {at[i]:.0f} on the row at {cols['frames'][i]:.0f} frames names no "
+                             "single row of this seed (a persistent test names the row of the generation it tests)")
+        for k in names:
+            out[k][rows[0]] = cols[k][i]
+    return out
 
 
 def read_runs(paths: str | Iterable[str]) -> dict[int, dict[str, np.ndarray]]:

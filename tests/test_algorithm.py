@@ -902,3 +902,58 @@ def test_persistent_explorers_carry_their_episodes_and_tests_come_every_test_eve
     # The stored steps are consecutive steps of one long episode per explorer: step k of the run at t = k mod T.
     obs = np.asarray(states[-1].buffer.data["obs"][:gens * E * W, 0]).reshape(gens * W, E) * COUNTER_T
     np.testing.assert_allclose(obs, np.tile((np.arange(gens * W) % COUNTER_T)[:, None], (1, E)), atol=1e-4)
+
+
+def _persistent_pair(env, gens, **kw):
+    """The same frame-driven TD3 run with synchronous and with persistent tests: (metrics, states) of each."""
+    runs = []
+    for persistent in (False, True):
+        config, hp = presets.make("td3", env, persistent_tests=persistent, **kw)
+        states, metrics = Compiled(config, hp).run(0, gens)
+        runs.append((metrics, states))
+    return runs
+
+
+def test_persistent_tests_cost_no_steps_change_no_training_number_and_name_the_row_they_test(counter_registered):
+    """explore_window = 5 on the counter (T = 20), a test due every 4th generation: a persistent test plays its
+    episodes 5 steps a generation, so it ends 3 generations after it began (its return exactly 39), on that row,
+    with rl_test_frames naming the row it began on; no generation plays more than its window. Everything else is
+    the synchronous run's, bit for bit, and so is the final state apart from the test's own."""
+    E, W, every, gens = 2, 5, 4, 12
+    (sync, sync_states), (pers, pers_states) = _persistent_pair(
+        COUNTER, gens, learner=dict(hidden=(8, 8), critic_hidden=(8, 8), batch_size=16), num_envs=E,
+        restart_explorers=True, explore_window=W, test_every=every, surrogate=dict(horizon=W),
+        warmup_frames=2 * E * W, learning_starts=3 * E * W, num_test_episodes=2, buffer_size=2_000)
+    for g, (m, ref) in enumerate(zip(pers, sync)):
+        assert int(m["rollout_steps"]) == W and int(ref["rollout_steps"]) == (COUNTER_T if g % every == 0 else W)
+        if g % every == every - 1:                      # the test begun at generation g - 3 ends here
+            np.testing.assert_allclose(m["rl_test_return"], COUNTER_RETURN, rtol=1e-6)
+            assert float(m["rl_test_frames"]) == float(sync[g - every + 1]["frames"]) == (g - every + 2) * E * W
+        else:
+            assert np.isnan(m["rl_test_return"]) and np.isnan(m["rl_test_frames"]), g
+        for key in sorted(set(ref) - {"rollout_steps", "rl_test_return"}):
+            np.testing.assert_array_equal(m[key], ref[key], err_msg=f"generation {g}: {key}")
+    leaves_equal(pers_states[-1].replace(test=()), sync_states[-1])
+    # The test's slots are not the explorers': the explorers' carried episodes are the synchronous run's.
+    np.testing.assert_array_equal(pers_states[-1].explorers.states.t, sync_states[-1].explorers.states.t)
+
+
+def test_persistent_tests_play_the_episodes_a_synchronous_test_would():
+    """On a task whose return depends on the policy (the point mass, T = 50) and a learning TD3 (windows of 10, a
+    test every 5th generation): each persistent test's episodes start from the resets a synchronous test in the
+    same generation draws and are played by the same actor, so its mean return is the synchronous test's of the
+    row it names, to float32 rounding at most."""
+    E, W, every, gens = 2, 10, 5, 26
+    (sync, _), (pers, _) = _persistent_pair(
+        "point", gens, learner=dict(hidden=(16, 16), critic_hidden=(16, 16), batch_size=32), num_envs=E,
+        restart_explorers=True, explore_window=W, test_every=every, warmup_frames=100, learning_starts=100,
+        num_test_episodes=3, buffer_size=5_000)
+    frames = [float(m["frames"]) for m in sync]
+    checked = 0
+    for m in pers:
+        if not np.isnan(m["rl_test_return"]):
+            ref = sync[frames.index(float(m["rl_test_frames"]))]
+            np.testing.assert_allclose(m["rl_test_return"], ref["rl_test_return"], rtol=1e-5)
+            checked += 1
+    returns = [float(m["rl_test_return"]) for m in pers if not np.isnan(m["rl_test_return"])]
+    assert checked == 5 and len(set(returns)) > 1, returns     # tests at generations 0, 5, ... 20, of a changing actor

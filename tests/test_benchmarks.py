@@ -114,6 +114,9 @@ def test_queue_plan_counts_generations_steps_and_updates_by_hand():
     r = plan(td3, theta=1.0, episode_length=1000)
     assert r["generations"] == 25 + 2475 and r["updates"] == 990_000
     assert r["sequential_steps"] == 1250 + 99 * 1000 + 2376 * 50
+    # With persistent tests every generation after the warm-up lasts its window: 2,475 x 50 steps.
+    r = plan(td3.replace(persistent_tests=True), theta=1.0, episode_length=1000)
+    assert r["generations"] == 25 + 2475 and r["sequential_steps"] == 1250 + 2475 * 50
 
 
 def test_queue_plan_fill_counts_the_generations_that_short_episodes_add():

@@ -64,6 +64,16 @@ def test_an_explore_window_longer_than_the_episode_is_refused_by_the_task():
     assert ERL(config.replace(explore_window=200)).config.explore_window == 200
 
 
+def test_persistent_tests_need_explore_windows_and_no_population():
+    # a test played window by window needs windows, and a population's whole episodes make tests free anyway
+    windowed = dict(num_envs=2, restart_explorers=True, explore_window=10)
+    assert presets.make("td3", "pendulum", persistent_tests=True, **windowed)[0].persistent_tests
+    for preset, kw in (("td3", {}), ("evorainbow", windowed)):
+        with pytest.raises(ValueError, match=r"config\.persistent_tests = True is not allowed: persistent_tests must "
+                                             r"be False unless explore_window > 0 and ea\.pop_size = 0"):
+            presets.make(preset, "pendulum", persistent_tests=True, **kw)
+
+
 def test_replace_merges_a_component_dict_and_override_applies_dotted_paths_at_once():
     c = Config(ea=dict(pop_size=8))
     assert c.ea == EAConfig(name="cem", pop_size=8) and c.learner == LearnerConfig()

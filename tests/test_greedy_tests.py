@@ -68,3 +68,21 @@ def test_frames_suffixes_and_bad_input_named(run_dir, capsys):
     with pytest.raises(SystemExit):
         main([run_dir, "--spans", "200", "100"])
     assert "the edges must increase" in capsys.readouterr().err
+
+
+def test_a_persistent_test_is_read_at_the_row_it_names(tmp_path):
+    # Config.persistent_tests: the test begun at 100 frames ends on the row at 300 and says so in rl_test_frames;
+    # greedy_tests and jerl.scores both put it at 100, where a synchronous test would have been logged.
+    import numpy as np
+    from jerl.scores import read_metrics
+    (tmp_path / "metrics.csv").write_text(
+        "run,seed,frames,generation,rl_test_return,rl_test_frames\n"
+        "0,0,100,0,nan,nan\n0,0,200,1,nan,nan\n0,0,300,2,-4.0,100\n0,0,400,3,nan,nan\n")
+    (t,) = read_tests(str(tmp_path))["rl"][0]
+    assert t["frames"] == 100 and t["return"] == -4.0
+    cols = read_metrics(str(tmp_path))[0]
+    np.testing.assert_array_equal(cols["rl_test_return"], [-4.0, np.nan, np.nan, np.nan])
+    (tmp_path / "metrics.csv").write_text(
+        "run,seed,frames,generation,rl_test_return,rl_test_frames\n0,0,100,0,nan,nan\n0,0,300,2,-4.0,150\n")
+    with pytest.raises(ValueError, match="rl_test_frames 150 on the row at 300 frames names no single row"):
+        read_metrics(str(tmp_path))

@@ -347,12 +347,15 @@ def test_zero_size_leaves_round_trip_through_a_checkpoint(tmp_path):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_a_run_with_persistent_explorers_resumes_to_the_uninterrupted_result(tmp_path):
+@pytest.mark.parametrize("persistent_tests", [False, True])
+def test_a_run_with_persistent_explorers_resumes_to_the_uninterrupted_result(tmp_path, persistent_tests):
     """The explorers' episodes in progress are part of the checkpointed state: a run paused between chunks goes on
-    exactly where the uninterrupted run does."""
+    exactly where the uninterrupted run does. So is a persistent test under way (5 windows of 40 steps a test, so
+    the one begun in generation 0 is still going at the pause after 3)."""
     config, hp = presets.make("td3", "pendulum", frames=1040, gens_per_chunk=3, num_test_episodes=2, num_envs=2,
                               restart_explorers=True, explore_window=40, test_every=4, warmup_frames=400,
-                              learning_starts=200, learner=dict(hidden=(16, 16), critic_hidden=(16, 16)))
+                              learning_starts=200, learner=dict(hidden=(16, 16), critic_hidden=(16, 16)),
+                              persistent_tests=persistent_tests)
     straight, _ = train(config, hp, [2], out_dir=str(tmp_path / "straight"), progress=None)
     out = str(tmp_path / "sliced")
     _, s1 = train(config, hp, [2], out_dir=out, progress=None, max_wall_s=1e-3)      # stops after one chunk
@@ -362,7 +365,9 @@ def test_a_run_with_persistent_explorers_resumes_to_the_uninterrupted_result(tmp
     for x, y in zip(jax.tree.leaves(straight), jax.tree.leaves(done)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     with open(os.path.join(out, "metrics.csv")) as f, open(tmp_path / "straight" / "metrics.csv") as g:
-        assert f.read() == g.read()
+        text = f.read()
+        assert text == g.read()
+    assert ("rl_test_frames" in text.splitlines()[0]) == persistent_tests
 
 
 def test_a_damaged_checkpoint_is_named_and_the_previous_good_one_is_used(tmp_path, capsys):

@@ -76,7 +76,8 @@ def plan(preset_config, theta: float, episode_length: int, fill: float = 1.0, ge
     warm = min(c.warmup_frames, c.frames) if c.num_envs else 0
     warm_gens, warm_steps = (-(-warm // explorers), -(-warm // c.num_envs)) if warm else (0, 0)
     gens = -(-(c.frames - warm) // max(int(round(per_gen * fill)), 1))
-    tests = -(-gens // c.test_every) if c.num_test_episodes else 0
+    # A persistent test (config.persistent_tests) plays its episodes in the windows: no steps of its own.
+    tests = -(-gens // c.test_every) if c.num_test_episodes and not c.persistent_tests else 0
     steps = gens * T if N else tests * T + (gens - tests) * W
     if gen_steps is not None:
         steps = int(round(gens * gen_steps))
