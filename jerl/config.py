@@ -213,9 +213,9 @@ def _check_run(c: Config) -> None:
     need_bools(c, "", ("restart_explorers", "persistent_tests"))
     # A persistent test goes on in the explorers' windows; with a population the rollout plays whole episodes
     # anyway, so its tests already cost nothing beyond them.
-    need(not c.persistent_tests or (c.explore_window > 0 and c.ea.pop_size == 0), "persistent_tests",
-         c.persistent_tests, "False unless explore_window > 0 and ea.pop_size = 0 (a learner with explore windows "
-         "and no population)")
+    need(not c.persistent_tests or (c.explore_window > 0 and c.ea.pop_size == 0 and c.num_test_episodes > 0),
+         "persistent_tests", c.persistent_tests, "False unless explore_window > 0, ea.pop_size = 0 and "
+         "num_test_episodes > 0 (a learner with explore windows and no population, and tests to play)")
     # A window ends mid-episode; only a restarting explorer can carry on from there (a one-episode explorer's
     # generation ends with its episode).
     need(not c.explore_window or c.restart_explorers, "explore_window", c.explore_window,

@@ -10,6 +10,10 @@ so where an env's step does not depend on its batch neighbours they are the same
 (``tests/test_algorithm.py`` checks on the CPU that each test's mean return is the synchronous test's to 1e-5,
 and that no training number changes).
 
+What it costs besides: a batched reset of the test slots every generation (the episodes a test would start
+from, drawn whether or not one starts: under vmap a conditional runs both branches), beside the rollout's own
+reset of the whole batch.
+
 The test's metrics come on the row of the generation in which its last episode ended, with ``rl_test_frames``
 naming the row of the generation it began in (the frames a synchronous test would have been logged at);
 ``jerl.scores`` and the reports read them there.

@@ -70,8 +70,11 @@ def test_persistent_tests_need_explore_windows_and_no_population():
     assert presets.make("td3", "pendulum", persistent_tests=True, **windowed)[0].persistent_tests
     for preset, kw in (("td3", {}), ("evorainbow", windowed)):
         with pytest.raises(ValueError, match=r"config\.persistent_tests = True is not allowed: persistent_tests must "
-                                             r"be False unless explore_window > 0 and ea\.pop_size = 0"):
+                                             r"be False unless explore_window > 0, ea\.pop_size = 0 and "
+                                             r"num_test_episodes > 0"):
             presets.make(preset, "pendulum", persistent_tests=True, **kw)
+    with pytest.raises(ValueError, match=r"config\.persistent_tests = True"):
+        presets.make("td3", "pendulum", persistent_tests=True, num_test_episodes=0, **windowed)
 
 
 def test_replace_merges_a_component_dict_and_override_applies_dotted_paths_at_once():
