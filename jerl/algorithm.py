@@ -197,7 +197,7 @@ class ERL:
                      # () when off: no leaf at all (checkpointers refuse zero-size arrays)
                      visits=jnp.zeros((2,) + self.visit_grid[3:], jnp.int32) if self.visit_grid else (),
                      explorers=explorers,
-                     test=running_test.idle(self.env, self.genome_size, self.n_test)
+                     test=running_test.idle(self.env, self.genome_size, self.n_test, learner.shared)
                      if self.config.persistent_tests else ())
 
     # ---- one generation ------------------------------------------------------------------------------------------
@@ -274,7 +274,8 @@ class ERL:
             # these slots from k_roll (its first split), as a synchronous test's episodes would.
             start = tested & jnp.logical_not(jnp.any(s.test.running))
             resets = jax.random.split(jax.random.split(k_roll)[0], self.batch_size)[N + E:N + E + n_test]
-            test = running_test.begin(s.test, start, self._own_policy(s), jax.vmap(self.env.reset)(resets))
+            test = running_test.begin(s.test, start, self._own_policy(s), s.learner.shared,
+                                      jax.vmap(self.env.reset)(resets))
             groups.append((jnp.tile(test.policy, (n_test, 1)), jnp.where(test.running, cfg.explore_window, 0)))
             carried = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), s.explorers, test.carried)
         else:
@@ -287,7 +288,8 @@ class ERL:
         limits = jnp.where(active, limits, 0)
         is_explorer = (jnp.arange(self.batch_size) >= N) & (jnp.arange(self.batch_size) < N + E)
         # Only the population's and explorers' steps are stored; the test and check episodes keep just their sums.
-        traj = rollout(self.env, self._policy(s, flat_genomes, g.warm), k_roll, limits, T,
+        tests_on = (slice(N + E, N + E + n_test), test.shared) if cfg.persistent_tests else None
+        traj = rollout(self.env, self._policy(s, flat_genomes, g.warm, tests_on=tests_on), k_roll, limits, T,
                        self.rl_hparams(s.hp).gamma, restart=is_explorer & cfg.restart_explorers, record=N + E,
                        carried=carried, carried_from=N)
         test_done = False
@@ -458,9 +460,10 @@ class ERL:
         who = jnp.broadcast_to((jnp.arange(members) >= self.n_pop).astype(jnp.int32), ix.shape)
         return visits.at[who, ix, iy].add(traj.valid[:, :members].astype(jnp.int32))
 
-    def _policy(self, s: State, flat_genomes, warm, explorers: bool = True):
+    def _policy(self, s: State, flat_genomes, warm, explorers: bool = True, tests_on=None):
         """Every member plays its genome greedily, except the explorer rows [N, N + E), which play the learner's
-        exploration policy (uniform random during warm-up)."""
+        exploration policy (uniform random during warm-up). ``tests_on`` (rows, shared): those rows play on that
+        shared representation (a persistent test's, as it was when the test began) instead of today's."""
         genomes = jax.vmap(self.unravel)(flat_genomes)
         act = jax.vmap(self.arch.act, (None, 0, 0))
         lo, hi = self.env.spec.action_low, self.env.spec.action_high
@@ -472,6 +475,9 @@ class ERL:
         def policy(obs, key):
             k_explore, k_uniform = jax.random.split(key)
             a = act(s.learner.shared, genomes, obs)
+            if tests_on is not None:
+                rows, shared = tests_on
+                a = a.at[rows].set(act(shared, jax.tree.map(lambda x: x[rows], genomes), obs[rows]))
             if last > first:
                 e = self.learner.explore(s.learner, obs[first:last], k_explore, rl_hp, s.rl_frames)
                 if discrete:

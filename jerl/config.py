@@ -61,8 +61,9 @@ class Config:
                                      # window beside the explorers, by the actor as it was when the test began,
                                      # so it costs no sequential steps of its own; its metrics come on the row
                                      # of the generation where its episodes ended, with rl_test_frames naming
-                                     # the row it tests (jerl.scores puts it back there). A test due while one
-                                     # is still going is skipped
+                                     # the row it tests (jerl.scores puts it back there; float32, exact below
+                                     # 2^24 frames). A test due while one is still going, or ends in that
+                                     # generation, is skipped: none is with test_every > episode / window
     frames: int = 1_000_000          # stop at the first generation that reaches this many stored frames
     gens_per_chunk: int = 10         # generations per compiled chunk (logging happens between chunks)
     visit_bins: int = 0              # > 0: count where the population and RL explorers went, this many bins

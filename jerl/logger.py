@@ -192,9 +192,12 @@ class RunLogger:
         if self._tb is not None:
             for row in rows:
                 run, step = row["run"], row["frames"]
+                # a persistent test (Config.persistent_tests) is drawn at the row of the policy it tested
+                tested_at = row.get("rl_test_frames")
                 for k, v in row.items():
-                    if k not in ("run", "seed") and isinstance(v, (int, float)) and math.isfinite(v):
-                        self._tb.add_scalar(f"run{run}/{k}", v, step)
+                    if k not in ("run", "seed", "rl_test_frames") and isinstance(v, (int, float)) and math.isfinite(v):
+                        at = tested_at if k.startswith("rl_test_") and tested_at is not None else step
+                        self._tb.add_scalar(f"run{run}/{k}", v, int(at) if isinstance(at, float) else at)
             self._tb.flush()
 
     def _cut_csv(self, size: int) -> None:

@@ -4,7 +4,8 @@ A frame-driven learner (TD3, SAC or DQN with ``explore_window``) plays a window 
 A synchronous greedy test makes its generation last a whole episode instead: in session 35's TD3 run on Ant Maze
 (8 explorers, windows of 50, a test every 25 windows) the tests were 95,000 of the run's 220,000 sequential steps.
 Here a test's episodes go on in the rollout's test slots, ``explore_window`` steps a generation, played by a copy of
-the actor taken when the test began, so a window costs what it would without tests. The episodes start from the
+the actor taken when the test began (with the shared architecture, of the representation it is a head on too),
+so a window costs what it would without tests. The episodes start from the
 resets that a synchronous test in the same generation would have drawn, and are played by the same greedy actor,
 so where an env's step does not depend on its batch neighbours they are the same episodes
 (``tests/test_algorithm.py`` checks on the CPU that each test's mean return is the synchronous test's to 1e-5,
@@ -20,6 +21,8 @@ naming the row of the generation it began in (the frames a synchronous test woul
 """
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -30,6 +33,8 @@ from jerl.rollout import Carried
 @struct.dataclass
 class RunningTest:
     policy: jax.Array       # [genome] the actor as it was when the test began
+    shared: Any             # the learner's shared representation then (the shared architecture's genome is
+                            # only a head on it; () for the private one)
     carried: Carried        # [n] where the test's episodes stand, and their returns so far
     running: jax.Array      # [n] bool: the episode goes on
     returns: jax.Array      # [n] the return of each episode that has ended
@@ -38,19 +43,22 @@ class RunningTest:
     frames: jax.Array       # int32: the frames on the row of the generation the test began in
 
 
-def idle(env, genome_size: int, n: int) -> RunningTest:
-    """No test under way (the states are placeholders: a slot that is not running plays no step)."""
+def idle(env, genome_size: int, n: int, shared) -> RunningTest:
+    """No test under way (the states and ``shared``, a representation of the right shape, are placeholders: a
+    slot that is not running plays no step)."""
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
-    return RunningTest(policy=jnp.zeros((genome_size,)), carried=Carried(states=states, returns=jnp.zeros((n,))),
+    return RunningTest(policy=jnp.zeros((genome_size,)), shared=shared,
+                       carried=Carried(states=states, returns=jnp.zeros((n,))),
                        running=jnp.zeros((n,), bool), returns=jnp.zeros((n,)), success=jnp.zeros((n,), bool),
                        distance=jnp.full((n,), jnp.nan), frames=jnp.zeros((), jnp.int32))
 
 
-def begin(test: RunningTest, start, policy: jax.Array, fresh_states) -> RunningTest:
-    """Where ``start`` (traced bool), a new test of ``policy`` from ``fresh_states``; otherwise ``test`` as it is."""
+def begin(test: RunningTest, start, policy: jax.Array, shared, fresh_states) -> RunningTest:
+    """Where ``start`` (traced bool), a new test of ``policy`` on ``shared`` from ``fresh_states``; otherwise
+    ``test`` as it is."""
     pick = lambda new, old: jnp.where(jnp.reshape(start, (1,) * jnp.ndim(old)), new, old)
     return test.replace(
-        policy=pick(policy, test.policy),
+        policy=pick(policy, test.policy), shared=jax.tree.map(pick, shared, test.shared),
         carried=Carried(states=jax.tree.map(lambda f, o: pick(f.astype(o.dtype), o), fresh_states,
                                             test.carried.states),
                         returns=pick(jnp.zeros_like(test.carried.returns), test.carried.returns)),

@@ -938,14 +938,18 @@ def test_persistent_tests_cost_no_steps_change_no_training_number_and_name_the_r
     np.testing.assert_array_equal(pers_states[-1].explorers.states.t, sync_states[-1].explorers.states.t)
 
 
-def test_persistent_tests_play_the_episodes_a_synchronous_test_would():
+@pytest.mark.parametrize("architecture", ["private", "shared"])
+def test_persistent_tests_play_the_episodes_a_synchronous_test_would(architecture):
     """On a task whose return depends on the policy (the point mass, T = 50) and a learning TD3 (windows of 10, a
     test every 5th generation): each persistent test's episodes start from the resets a synchronous test in the
-    same generation draws and are played by the same actor, so its mean return is the synchronous test's of the
-    row it names, to float32 rounding at most."""
+    same generation draws and are played by the same actor, so its mean return and final distance are the
+    synchronous test's of the row it names, to float32 rounding at most. With the shared architecture the actor is
+    a head on a representation that trains on while the test goes on (DQN's lines): the test keeps the one it
+    began with."""
     E, W, every, gens = 2, 10, 5, 26
     (sync, _), (pers, _) = _persistent_pair(
-        "point", gens, learner=dict(hidden=(16, 16), critic_hidden=(16, 16), batch_size=32), num_envs=E,
+        "point", gens, learner=dict(hidden=(16, 16), critic_hidden=(16, 16), batch_size=32,
+                                    architecture=architecture), num_envs=E,
         restart_explorers=True, explore_window=W, test_every=every, warmup_frames=100, learning_starts=100,
         num_test_episodes=3, buffer_size=5_000)
     frames = [float(m["frames"]) for m in sync]
@@ -954,6 +958,7 @@ def test_persistent_tests_play_the_episodes_a_synchronous_test_would():
         if not np.isnan(m["rl_test_return"]):
             ref = sync[frames.index(float(m["rl_test_frames"]))]
             np.testing.assert_allclose(m["rl_test_return"], ref["rl_test_return"], rtol=1e-5)
+            np.testing.assert_allclose(m["rl_test_distance"], ref["rl_test_distance"], rtol=1e-5)
             checked += 1
     returns = [float(m["rl_test_return"]) for m in pers if not np.isnan(m["rl_test_return"])]
     assert checked == 5 and len(set(returns)) > 1, returns     # tests at generations 0, 5, ... 20, of a changing actor

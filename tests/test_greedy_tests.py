@@ -86,3 +86,27 @@ def test_a_persistent_test_is_read_at_the_row_it_names(tmp_path):
         "run,seed,frames,generation,rl_test_return,rl_test_frames\n0,0,100,0,nan,nan\n0,0,300,2,-4.0,150\n")
     with pytest.raises(ValueError, match="rl_test_frames 150 on the row at 300 frames names no single row"):
         read_metrics(str(tmp_path))
+
+
+def test_tensorboard_draws_a_persistent_test_at_the_row_it_tested(tmp_path):
+    # The row at 300 frames carries the test begun at 100: its rl_test_* scalars go to step 100, the other
+    # scalars stay at 300, and rl_test_frames itself is not drawn.
+    import glob
+    import struct
+    from tensorboardX.proto.event_pb2 import Event
+    from jerl.logger import RunLogger
+    log = RunLogger(str(tmp_path))
+    log.write_rows([{"run": 0, "seed": 0, "frames": 300, "generation": 2, "rl_test_return": -4.0,
+                     "rl_test_frames": 100.0, "explore_return": -7.0}])
+    log.close()
+    steps = {}
+    for path in glob.glob(str(tmp_path / "tb" / "events.out.tfevents.*")):
+        data, i = open(path, "rb").read(), 0
+        while i + 12 <= len(data):
+            (n,) = struct.unpack("<Q", data[i:i + 8])
+            event = Event.FromString(data[i + 12:i + 12 + n])
+            i += 12 + n + 4
+            for v in event.summary.value:
+                steps[v.tag] = event.step
+    assert steps == {"run0/frames": 300, "run0/generation": 300, "run0/rl_test_return": 100,
+                     "run0/explore_return": 300}

@@ -7,7 +7,7 @@ generation: population and explorers play whole episodes; with probability 1 - t
 steps instead; explorers that restart play exactly one episode length), hence the generations to FRAMES, the
 sequential env steps (generations x episode length: a generation's rollout lasts until its longest episode,
 test episodes included, ends; persistent explorers' generations last their window, except every
-``test_every``-th) and the gradient updates (one per stored frame after the warm-up). The time is sequential
+``test_every``-th, unless its tests are persistent too) and the gradient updates (one per stored frame after the warm-up). The time is sequential
 steps x ms-per-step + updates / updates-per-s (the learner's per-seed rate at the run's seed count, from
 benchmarks/throughput.py; default for every algorithm with ``--updates-per-s default=...``). It is a floor, not a
 forecast: compilation, logging and checkpoint writes between chunks are left out. TD3 on Ant
