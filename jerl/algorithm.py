@@ -268,16 +268,15 @@ class ERL:
         # steps for a few dozen frames of progress. Tests are never counted or stored, so nothing else changes.
         tested = (jnp.logical_not(g.warm) | (s.generation == 0)) & test_due
         carried = s.explorers if cfg.explore_window else None
-        test = start = None
+        test = start = fresh = None
         if cfg.persistent_tests:
-            # A due test begins unless one is under way; it starts from the resets that rollout() would draw for
-            # these slots from k_roll (its first split), as a synchronous test's episodes would.
+            # A due test begins unless one is under way, from the rollout's own resets of its slots (below), as a
+            # synchronous test's episodes would.
             start = tested & jnp.logical_not(jnp.any(s.test.running))
-            resets = jax.random.split(jax.random.split(k_roll)[0], self.batch_size)[N + E:N + E + n_test]
-            test = running_test.begin(s.test, start, self._own_policy(s), s.learner.shared,
-                                      jax.vmap(self.env.reset)(resets))
+            test = running_test.begin(s.test, start, self._own_policy(s), s.learner.shared)
             groups.append((jnp.tile(test.policy, (n_test, 1)), jnp.where(test.running, cfg.explore_window, 0)))
             carried = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), s.explorers, test.carried)
+            fresh = jnp.concatenate([jnp.zeros((E,), bool), jnp.full((n_test,), start)])
         else:
             groups.append((jnp.tile(self._own_policy(s), (n_test, 1)), jnp.where(tested, T, 0)))
         if N and cfg.surrogate.check_every:
@@ -291,7 +290,7 @@ class ERL:
         tests_on = (slice(N + E, N + E + n_test), test.shared) if cfg.persistent_tests else None
         traj = rollout(self.env, self._policy(s, flat_genomes, g.warm, tests_on=tests_on), k_roll, limits, T,
                        self.rl_hparams(s.hp).gamma, restart=is_explorer & cfg.restart_explorers, record=N + E,
-                       carried=carried, carried_from=N)
+                       carried=carried, carried_from=N, carried_fresh=fresh)
         test_done = False
         if cfg.persistent_tests:
             row_frames = s.frames + traj.valid[:, :N + E].sum().astype(jnp.int32)   # this generation's row's

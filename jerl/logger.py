@@ -197,7 +197,7 @@ class RunLogger:
                 for k, v in row.items():
                     if k not in ("run", "seed", "rl_test_frames") and isinstance(v, (int, float)) and math.isfinite(v):
                         at = tested_at if k.startswith("rl_test_") and tested_at is not None else step
-                        self._tb.add_scalar(f"run{run}/{k}", v, int(at) if isinstance(at, float) else at)
+                        self._tb.add_scalar(f"run{run}/{k}", v, at)
             self._tb.flush()
 
     def _cut_csv(self, size: int) -> None:

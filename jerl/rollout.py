@@ -77,7 +77,8 @@ Policy = Callable[[jax.Array, jax.Array], jax.Array]   # (obs [B, *obs], key) ->
 
 def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_steps: int,
             gamma: jax.Array | float = 1.0, restart: jax.Array | None = None,
-            record: int | None = None, carried: Carried | None = None, carried_from: int = 0) -> Trajectory:
+            record: int | None = None, carried: Carried | None = None, carried_from: int = 0,
+            carried_fresh: jax.Array | None = None) -> Trajectory:
     """Play B members (``limits`` has shape [B]) from fresh resets for at most ``max_steps`` steps each; with
     ``carried``, members [carried_from, carried_from + k) instead continue the episodes it holds.
 
@@ -92,7 +93,9 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
     in steps (frame-driven exploration, for learners without a population). The new episode starts from the
     member's first state of this rollout, as Brax's AutoResetWrapper does: a fresh reset per episode would cost a
     batched reset every step (under vmap a conditional one runs both branches). A carried member's new episodes
-    start from a fresh reset drawn in this rollout, not from where it was carried in (mid-episode)."""
+    start from a fresh reset drawn in this rollout, not from where it was carried in (mid-episode).
+    ``carried_fresh`` [k] flags carried members that start a new episode from this rollout's own reset instead
+    (a persistent test beginning: ``jerl.running_test``)."""
     batch = limits.shape[0]
     record = batch if record is None else record
     if not 0 <= record <= batch:
@@ -106,8 +109,14 @@ def rollout(env: Env, policy: Policy, key: jax.Array, limits: jax.Array, max_ste
         cont = slice(carried_from, carried_from + carried.returns.shape[0])
         if not 0 <= carried_from <= cont.stop <= batch:
             raise ValueError(f"carried members [{carried_from}, {cont.stop}) must lie in [0, {batch}]")
-        states = jax.tree.map(lambda s, c: s.at[cont].set(c.astype(s.dtype)), states, carried.states)
-        open_return = open_return.at[cont].set(carried.returns)
+        cs, cr = carried.states, carried.returns
+        if carried_fresh is not None:
+            keep = jnp.logical_not(carried_fresh)
+            cs = jax.tree.map(lambda s, c: jnp.where(keep.reshape((-1,) + (1,) * (c.ndim - 1)), c.astype(s.dtype),
+                                                     s[cont]), states, cs)
+            cr = jnp.where(keep, cr, 0.0)
+        states = jax.tree.map(lambda s, c: s.at[cont].set(c.astype(s.dtype)), states, cs)
+        open_return = open_return.at[cont].set(cr)
     obs_shape = states.obs.shape[1:]
     a_size = env.spec.action_size
     a_shape = () if env.spec.discrete else (a_size,)

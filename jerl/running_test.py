@@ -11,10 +11,6 @@ so where an env's step does not depend on its batch neighbours they are the same
 (``tests/test_algorithm.py`` checks on the CPU that each test's mean return is the synchronous test's to 1e-5,
 and that no training number changes).
 
-What it costs besides: a batched reset of the test slots every generation (the episodes a test would start
-from, drawn whether or not one starts: under vmap a conditional runs both branches), beside the rollout's own
-reset of the whole batch.
-
 The test's metrics come on the row of the generation in which its last episode ended, with ``rl_test_frames``
 naming the row of the generation it began in (the frames a synchronous test would have been logged at);
 ``jerl.scores`` and the reports read them there.
@@ -53,15 +49,13 @@ def idle(env, genome_size: int, n: int, shared) -> RunningTest:
                        distance=jnp.full((n,), jnp.nan), frames=jnp.zeros((), jnp.int32))
 
 
-def begin(test: RunningTest, start, policy: jax.Array, shared, fresh_states) -> RunningTest:
-    """Where ``start`` (traced bool), a new test of ``policy`` on ``shared`` from ``fresh_states``; otherwise
-    ``test`` as it is."""
+def begin(test: RunningTest, start, policy: jax.Array, shared) -> RunningTest:
+    """Where ``start`` (traced bool), a new test of ``policy`` on ``shared``; otherwise ``test`` as it is. A new
+    test's episodes start from the rollout's own resets of its slots (``rollout(..., carried_fresh=...)``), the
+    ones a synchronous test would play from."""
     pick = lambda new, old: jnp.where(jnp.reshape(start, (1,) * jnp.ndim(old)), new, old)
     return test.replace(
         policy=pick(policy, test.policy), shared=jax.tree.map(pick, shared, test.shared),
-        carried=Carried(states=jax.tree.map(lambda f, o: pick(f.astype(o.dtype), o), fresh_states,
-                                            test.carried.states),
-                        returns=pick(jnp.zeros_like(test.carried.returns), test.carried.returns)),
         running=pick(jnp.ones_like(test.running), test.running),
         returns=pick(jnp.zeros_like(test.returns), test.returns),
         success=pick(jnp.zeros_like(test.success), test.success),
