@@ -13,15 +13,17 @@ Frames take k and M suffixes.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
 import re
 import sys
 
+import numpy as np
+
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from jerl.logger import metrics_file, open_metrics  # noqa: E402
+from jerl.logger import metrics_file  # noqa: E402
+from jerl.scores import read_metrics  # noqa: E402
 
 WHO = ("rl", "champion")
 
@@ -34,22 +36,20 @@ def parse_frames(text: str) -> int:
 
 
 def read_tests(run_dir: str) -> dict[str, dict[int, list[dict]]]:
-    """{who: {seed: [{"frames", "return", "distance", "success"}, ...] in order}} for the tested policies."""
+    """{who: {seed: [{"frames", "return", "distance", "success"}, ...] in order}} for the tested policies, each test
+    at the frames of the policy it tested (``jerl.scores.read_metrics`` puts a persistent test back on that row)."""
     tests: dict[str, dict[int, list[dict]]] = {}
-    with open_metrics(run_dir) as f:
-        for row in csv.DictReader(f):
-            for who in WHO:
-                value = row.get(f"{who}_test_return", "")
-                if value in ("", None) or math.isnan(float(value)):
-                    continue
-                def num(key):
-                    v = row.get(f"{who}_test_{key}", "")
-                    return float(v) if v not in ("", None) else float("nan")
-                # a persistent test (Config.persistent_tests) names the row of the policy it tested
-                at = row.get(f"{who}_test_frames", "")
-                tests.setdefault(who, {}).setdefault(int(row["seed"]), []).append(
-                    {"frames": int(float(at)) if at not in ("", None) else int(row["frames"]), "return": float(value),
-                     "distance": num("distance"), "success": num("success")})
+    for seed, cols in read_metrics(run_dir).items():
+        nan = np.full(len(cols["frames"]), np.nan)
+        for who in WHO:
+            returns = cols.get(f"{who}_test_return")
+            if returns is None:
+                continue
+            distance, success = (cols.get(f"{who}_test_{key}", nan) for key in ("distance", "success"))
+            for i in np.flatnonzero(~np.isnan(returns)):
+                tests.setdefault(who, {}).setdefault(seed, []).append(
+                    {"frames": int(cols["frames"][i]), "return": float(returns[i]),
+                     "distance": float(distance[i]), "success": float(success[i])})
     return tests
 
 
