@@ -327,7 +327,8 @@ class _Progress:
     compile_s: float | None = None
     first_chunk_frames: int | None = None
     paused: bool = False
-    last: dict = dataclasses.field(default_factory=dict)    # each run's last metrics row
+    # each run's latest test returns, for the display: a test ends on few rows (test_every, persistent tests)
+    tests: dict = dataclasses.field(default_factory=dict)
 
 
 def _loop(c: "_Call", checkpoint_every, keys, ckpt, logger, state, chunks_done, rows_done):
@@ -380,7 +381,9 @@ def _chunk(c: "_Call", p: _Progress, state, checkpoint_every, ckpt, logger, bar)
         raise NonFiniteError(problem + _where_good(ckpt))
     p.chunks_done += 1
     for row in rows:
-        p.last[row["run"]] = row
+        for k in ("rl_test_return", "champion_test_return"):
+            if row.get(k) is not None and np.isfinite(row[k]):
+                p.tests.setdefault(row["run"], {})[k] = row[k]
     frames = np.asarray(metrics["frames"][:, -1])
     if p.first_chunk_frames is None:
         p.first_chunk_frames = int(frames.sum()) - p.frames_before
@@ -391,11 +394,11 @@ def _chunk(c: "_Call", p: _Progress, state, checkpoint_every, ckpt, logger, bar)
     if bar is not None:
         bar.update(new_done - p.done_frames)
         bar.set_postfix(fps=f"{(frames.sum() - p.frames_before) / elapsed / len(c.seeds):,.0f}",
-                        rl_test=f"{_nanmean(r.get('rl_test_return') for r in p.last.values()):.1f}",
-                        champion=f"{_nanmean(r.get('champion_test_return') for r in p.last.values()):.1f}",
+                        rl_test=f"{_nanmean(r.get('rl_test_return') for r in p.tests.values()):.1f}",
+                        champion=f"{_nanmean(r.get('champion_test_return') for r in p.tests.values()):.1f}",
                         refresh=False)
     elif c.progress is False:
-        _print_chunk(p.last, frames, p.frames_before, elapsed, p.compile_s)
+        _print_chunk(p.tests, frames, p.frames_before, elapsed, p.compile_s)
     p.done_frames = new_done
     chunk_s = time.perf_counter() - t0
     p.paused = (c.max_wall_s is not None and p.done_frames < c.config.frames
@@ -466,9 +469,9 @@ def _nanstd(values) -> float:
     return float(np.std(finite)) if finite else float("nan")
 
 
-def _print_chunk(last: dict, frames, frames_before: int, elapsed: float, compile_s: float) -> None:
-    rl = _nanmean(r.get("rl_test_return") for r in last.values())
-    champ = _nanmean(r.get("champion_test_return") for r in last.values())
+def _print_chunk(tests: dict, frames, frames_before: int, elapsed: float, compile_s: float) -> None:
+    rl = _nanmean(r.get("rl_test_return") for r in tests.values())
+    champ = _nanmean(r.get("champion_test_return") for r in tests.values())
     champ = f" champion_test {champ:.1f}" if np.isfinite(champ) else ""
     print(f"frames {int(frames.min()):>9,} | {elapsed:7.1f}s (first chunk {compile_s:.1f}s) | "
           f"{(frames.sum() - frames_before) / elapsed:9,.0f} frames/s | rl_test {rl:.1f}{champ}", flush=True)

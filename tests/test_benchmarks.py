@@ -117,6 +117,8 @@ def test_queue_plan_counts_generations_steps_and_updates_by_hand():
     # With persistent tests every generation after the warm-up lasts its window: 2,475 x 50 steps.
     r = plan(td3.replace(persistent_tests=True), theta=1.0, episode_length=1000)
     assert r["generations"] == 25 + 2475 and r["sequential_steps"] == 1250 + 2475 * 50
+    # ... so a generation length measured elsewhere on the env (a population's episodes) does not apply to it.
+    assert plan(td3.replace(persistent_tests=True), theta=1.0, episode_length=1000, gen_steps=108.9) == r
 
 
 def test_queue_plan_fill_counts_the_generations_that_short_episodes_add():

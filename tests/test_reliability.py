@@ -421,13 +421,17 @@ def test_a_damaged_checkpoint_is_named_and_the_previous_good_one_is_used(tmp_pat
 
 
 def _small():
-    return presets.make("evorainbow", "point", frames=1500, gens_per_chunk=2, num_test_episodes=2)
+    return presets.make("evorainbow", "point", frames=1500, gens_per_chunk=2, num_test_episodes=2, test_every=3)
 
 
-def test_same_seed_same_result_and_other_seed_differs():
+def test_same_seed_same_result_and_other_seed_differs(capsys):
     # Two separate programs (each traced and compiled anew), each running seeds 3 and 4 side by side.
     config, hp = _small()
-    a, sa = train(config, hp, [3, 4], progress=None)
+    a, sa = train(config, hp, [3, 4], progress=False)
+    # The progress lines show the latest test, though most chunks end between tests (test_every 3, 2 generations
+    # a chunk; persistent tests end on few rows too), not the chunk's last row's "nan".
+    lines = [x for x in capsys.readouterr().out.splitlines() if x.startswith("frames ")]
+    assert len(lines) > 2 and all("rl_test nan" not in x for x in lines), lines
     b, sb = train(config, hp, [3, 4], progress=None)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
@@ -605,3 +609,4 @@ def test_incompatible_mechanisms_say_why():
         ERL(config.replace(ea=dict(name="none")))             # a population without an EA
     with pytest.raises(ValueError, match="unknown algo 'nope'"):
         presets.make("nope", "point")
+

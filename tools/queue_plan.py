@@ -79,7 +79,9 @@ def plan(preset_config, theta: float, episode_length: int, fill: float = 1.0, ge
     # A persistent test (config.persistent_tests) plays its episodes in the windows: no steps of its own.
     tests = -(-gens // c.test_every) if c.num_test_episodes and not c.persistent_tests else 0
     steps = gens * T if N else tests * T + (gens - tests) * W
-    if gen_steps is not None:
+    # A measured generation length applies where episodes set it; windows with persistent tests set it exactly
+    # (W), so an env's figure measured on a population's whole episodes (``--gen-steps ENV=S``) must not.
+    if gen_steps is not None and not (not N and c.explore_window and c.persistent_tests):
         steps = int(round(gens * gen_steps))
     return {"frames_per_generation": per_gen, "update_spread": spread,
             "generations": warm_gens + gens, "warmup_generations": warm_gens,
