@@ -13,7 +13,12 @@ and that no training number changes).
 
 The test's metrics come on the row of the generation in which its last episode ended, with ``rl_test_frames``
 naming the row of the generation it began in (the frames a synchronous test would have been logged at);
-``jerl.scores`` and the reports read them there.
+``jerl.scores`` and the reports read them there. A test still going when the run reaches its frames is dropped
+(nothing of it is logged): with windows of W steps, one begun fewer than episode / W generations before the end
+may not finish. With Ant's 1,000 steps, windows of 50 and a test every 25 windows the last one ends in time;
+MinAtar's DQN lines (10,000 steps, windows of 100, a test every 50) lose theirs when its greedy episode lasts
+more than 5,000 steps, so their curves can end on an earlier test (``final.json``'s greedy evaluation is made at
+the end regardless).
 """
 from __future__ import annotations
 
