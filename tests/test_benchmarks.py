@@ -956,6 +956,10 @@ def test_the_short_work_tail_file_names_scripts_flags_and_xla_flags_that_exist()
         if scripts[0] == "benchmarks/peer_evorl.py":
             a = parser().parse_args(words[words.index(scripts[0]) + 1:])
             assert a.max_s > 0 and a.jerl and a.out.startswith("/tmp/tail-out/"), name
+        if "pytest" in words:                             # a test file's tests run on the GPU: -k picks some
+            import re
+            k = words[words.index("-k") + 1]
+            assert re.search(rf"def test_\w*{k}", open(os.path.join(ROOT, scripts[0])).read()), (name, k)
         if scripts[0] == "benchmarks/env_steps.py":
             import envs
             rest = words[words.index("--envs") + 1:]
