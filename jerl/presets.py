@@ -113,15 +113,19 @@ def _dqn(env):
 
 
 def _not_td3(env):
-    """Tasks whose RL part is SAC (mazes, Meta-World) or DQN (MinAtar): jerl's PeVFA is TD3's, so the shared
-    architecture runs without it there, and the RL actor is injected every 10 generations."""
+    """Tasks whose RL part is SAC (mazes, Meta-World) or DQN (MinAtar): the RL actor is injected every 10
+    generations (the release's setting for its non-standard tasks)."""
     return env in MAZE_TASKS or env in MANIPULATION_TASKS or env in MINATAR_TASKS
 
 
 def _evorainbow(env):
     theta, damp, tau = EVORAINBOW_TASKS.get(env, DEFAULT_EVORAINBOW)
     other = _not_td3(env)
-    return (dict(learner=dict(architecture="shared", use_pevfa=not other), ea=dict(name="cem", pop_size=5),
+    # The shared architecture "follows the implementation of ERL-Re2" (the paper's Appendix E): the PeVFA trains the
+    # representation for the population, with TD3 and (since session 36) with SAC. DQN's heads act by argmax,
+    # through which that term has no gradient, so MinAtar's EvoRainbow trains the representation by DQN's loss
+    # alone (the release has no MinAtar code to say otherwise).
+    return (dict(learner=dict(architecture="shared", use_pevfa=env not in MINATAR_TASKS), ea=dict(name="cem", pop_size=5),
                  surrogate=dict(source="critic", form="hstep"),
                  interaction=dict(soft_update=True, **({} if other else {"inject_every": 1}))),
             {"theta": theta, "cem.damp_init": damp, "tau_ea": tau})

@@ -169,7 +169,7 @@ def test_queue_plan_update_spread_of_the_surrogate_agrees_with_a_committed_run()
     # higher: at its end the seeds that have reached 1M frames stop, and fewer coins make all-surrogate commoner.
     from jerl import presets
     from tools.queue_plan import measured_fill, plan
-    run = os.path.join(ROOT, "experiments", "results", "ant-maze-1m", "evorainbow-ant-maze")
+    run = os.path.join(ROOT, "experiments", "results", "superseded", "ant-maze-1m-no-pevfa", "evorainbow-ant-maze")
     config, hp = presets.make("evorainbow", "ant-maze")
     planned = plan(config, float(hp.theta), 1000, seeds=5)["update_spread"]
     assert planned == pytest.approx(((1 - 0.4 ** 5) * 6000 + 0.4 ** 5 * 2000) / 4400)

@@ -25,7 +25,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     (lambda: EAConfig(name="cem", pop_size=5, antithetic=True), "ea.antithetic"),   # mirrored pairs need even N
     (lambda: EAConfig(name="es"), "ea.name"),
     (lambda: LearnerConfig(architecture="private"), "learner.use_pevfa"),   # the default PeVFA reads heads
-    (lambda: LearnerConfig(name="sac"), "learner.use_pevfa"),
+    (lambda: LearnerConfig(name="dqn"), "learner.use_pevfa"),      # an argmax head: the PeVFA's term has no gradient
     (lambda: LearnerConfig(hidden=()), "learner.hidden"),
     (lambda: LearnerConfig(use_pevfa=False, architecture="private", portfolio_gammas=(0.9,)),
      "learner.portfolio_gammas"),

@@ -27,7 +27,8 @@ def test_evorainbow_exp_table_9(env, damp, tau):
 @pytest.mark.parametrize("algo", ["evorainbow", "evorainbow-exp", "sac"])
 def test_mazes_use_sac_and_inject_every_10(algo):
     config, _ = presets.make(algo, "trap-maze")
-    assert config.learner.name == "sac" and not config.learner.use_pevfa
+    # the shared architecture (EvoRainbow) trains its representation with ERL-Re2's PeVFA term, as with TD3
+    assert config.learner.name == "sac" and config.learner.use_pevfa == (algo == "evorainbow")
     assert config.interaction.inject_every == (10 if algo != "sac" else 0)
 
 
@@ -80,7 +81,7 @@ def test_metaworld_tables_8_and_9_with_sac(task, damp, tau, p, exp_damp, exp_tau
     assert env in envs.names()                       # the preset names a registered task
     config, hp = presets.make("evorainbow", env)
     assert (float(hp.theta), float(hp.tau_ea)) == (p, tau) and float(hp.cem.damp_init) == pytest.approx(damp)
-    assert config.learner.name == "sac" and config.learner.architecture == "shared" and not config.learner.use_pevfa
+    assert config.learner.name == "sac" and config.learner.architecture == "shared" and config.learner.use_pevfa
     assert config.interaction.inject_every == 10 and config.surrogate.horizon == 100
     assert (config.surrogate.source, config.surrogate.form) == ("critic", "hstep")
     config, hp = presets.make("evorainbow-exp", env)

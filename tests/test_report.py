@@ -12,6 +12,8 @@ from jerl.logger import open_metrics
 
 RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments", "results",
                        "trap-maze-1m")
+# EvoRainbow's run, made before its preset's representation had the PeVFA's term (session 36), is kept there
+EVORAINBOW = os.path.join(os.path.dirname(RESULTS), "superseded", "trap-maze-1m-no-pevfa", "evorainbow-trap-maze")
 
 
 @pytest.fixture
@@ -20,6 +22,7 @@ def results(tmp_path):
         pytest.skip("experiments/results/trap-maze-1m is not in this checkout")
     out = tmp_path / "trap-maze-1m"
     shutil.copytree(RESULTS, out, ignore=shutil.ignore_patterns("*.png", "scores.*"))
+    shutil.copytree(EVORAINBOW, out / "evorainbow-trap-maze")
     return out
 
 

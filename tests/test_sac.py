@@ -305,6 +305,85 @@ def test_update_is_sac_by_hand(arch):
     assert not trees_equal(state.log_std, s.log_std)
 
 
+def test_update_with_pevfa_adds_erl_re2s_terms_by_hand():
+    # use_pevfa (shared architecture): first the PeVFA's TD regression for a head drawn with k_pv, then SAC's
+    # critic and actor steps, with the representation's gradient actor_alpha * (the actor loss's) + ea_active *
+    # ea_actor_alpha * (-PeVFA.Q1(s, tanh(mean_k(s)); W_k))'s for a head drawn with k_rep, the mean genome and
+    # log-std head on the actor loss alone, and the PeVFA target soft-updated with the critic's. The PeVFA network
+    # is the library's (its forward pass is TD3's, tested there); everything around it is written out here. Two
+    # updates each: Adam's first step from a fresh state is lr * sign(g), blind to a gradient's scale.
+    sac = SAC(SHARED, critic_hidden=(4,), batch_size=8, use_pevfa=True, pevfa_embed=3)
+    s = distinct_state(sac)
+    hp = SACParams(gamma=0.9, lr_actor=0.01, lr_critic=0.02, lr_shared=0.03, lr_alpha=0.05, lr_pevfa=0.04,
+                   tau=0.1, max_grad_norm=0.5, actor_alpha=0.7, ea_actor_alpha=1.3)
+    heads = jax.random.normal(jax.random.PRNGKey(7), (3,) + s.actor.shape)
+    update = jax.jit(sac.update)
+
+    def tanh_mean(shared, head, obs):
+        return jnp.tanh(policy_fwd(True, shared, head, jnp.zeros((5, ACT)), obs, jnp)[0])
+
+    def ref_pevfa_loss(pevfa, pevfa_target, shared, head, batch):
+        q1t, q2t = sac.pevfa.apply(pevfa_target, batch["next_obs"], tanh_mean(shared, head, batch["next_obs"]), head)
+        y = jax.lax.stop_gradient(batch["reward"] + 0.9 * (1.0 - batch["terminated"].astype(jnp.float32))
+                                  * jnp.minimum(q1t, q2t))
+        q1, q2 = sac.pevfa.apply(pevfa, batch["obs"], batch["action"], head)
+        return jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2)
+
+    finals = {}
+    for ea_active in (True, False):
+        ref = {name: np64(getattr(s, name)) for name in
+               ("shared", "actor", "log_std", "critic", "critic_target", "log_alpha", "pevfa", "pevfa_target")}
+        adam = {name: RefAdam(ref[name]) for name in ("shared", "actor", "log_std", "critic", "pevfa")}
+        state = s
+        for i in range(2):
+            batch, key = fixed_batch(i), jax.random.PRNGKey(10 + i)
+            state, m = update(state, batch, key, hp, heads, ea_active)
+            key2, k_pv, k_rep = jax.random.split(key, 3)
+            k_critic, k_actor = jax.random.split(key2)
+            h_pv = heads[jax.random.randint(k_pv, (), 0, 3)]
+            h_rep = heads[jax.random.randint(k_rep, (), 0, 3)]
+            r = f32(ref)
+            pv_loss, g = jax.value_and_grad(ref_pevfa_loss)(r["pevfa"], r["pevfa_target"], r["shared"], h_pv, batch)
+            ref["pevfa"] = adam["pevfa"].step(ref["pevfa"], g, 0.04, 0.5)[0]
+            np.testing.assert_allclose(float(m["pevfa_loss"]), float(pv_loss), rtol=1e-5)
+
+            eps_c, eps_a = jax.random.normal(k_critic, (6, ACT)), jax.random.normal(k_actor, (6, ACT))
+            _, gc = jax.value_and_grad(ref_critic_loss)(r["critic"], r["critic_target"], True, r["shared"],
+                                                        r["actor"], r["log_std"], r["log_alpha"], batch, eps_c, 0.9)
+            ref["critic"] = adam["critic"].step(ref["critic"], gc, 0.02, 0.5)[0]
+            (a_loss, logp), (g_actor, g_log_std, g_rl) = jax.value_and_grad(
+                ref_actor_loss, argnums=(0, 1, 2), has_aux=True)(r["actor"], r["log_std"], r["shared"],
+                                                                 f32(ref["critic"]), True, r["log_alpha"], batch, eps_a)
+            pevfa = f32(ref["pevfa"])
+            g_pop = jax.grad(lambda sh: -jnp.mean(sac.pevfa.apply(pevfa, batch["obs"],
+                                                                  tanh_mean(sh, h_rep, batch["obs"]), h_rep)[0]))(
+                r["shared"])
+            w = 1.3 * float(ea_active)
+            ref["actor"] = adam["actor"].step(ref["actor"], g_actor, 0.01, 0.5)[0]
+            ref["log_std"] = adam["log_std"].step(ref["log_std"], g_log_std, 0.01, 0.5)[0]
+            ref["shared"] = adam["shared"].step(ref["shared"], jax.tree.map(lambda a, b: 0.7 * a + w * b, g_rl,
+                                                                            g_pop), 0.03, 0.5)[0]
+            ref["log_alpha"] = state.log_alpha          # the temperature's step is test_update_is_sac_by_hand's
+            for online in ("critic", "pevfa"):
+                ref[online + "_target"] = jax.tree.map(lambda t, o: t + 0.1 * (o - t), ref[online + "_target"],
+                                                       ref[online])
+            np.testing.assert_allclose(float(m["actor_loss"]), float(a_loss), rtol=1e-5)
+            for name in ("pevfa", "pevfa_target", "critic", "actor", "log_std", "shared"):
+                assert_trees_close(getattr(state, name), ref[name], rtol=1e-4, atol=2e-5)
+        finals[ea_active] = state
+    # the population's term moves the representation
+    assert not trees_equal(finals[True].shared, finals[False].shared)
+
+
+def test_pevfa_needs_the_shared_architecture_and_a_continuous_learner():
+    with pytest.raises(ValueError, match="use_pevfa needs the shared architecture"):
+        SAC(PRIVATE, use_pevfa=True)
+    from jerl.config import Config
+    with pytest.raises(ValueError, match="learner.use_pevfa.*td3 or sac"):
+        Config(learner=dict(name="dqn", architecture="shared", use_pevfa=True))
+    Config(learner=dict(name="sac", architecture="shared", use_pevfa=True))
+
+
 # ---- 4. temperature direction --------------------------------------------------------------------------------
 
 def test_temperature_rises_when_entropy_is_below_target():

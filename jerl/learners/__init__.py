@@ -21,7 +21,7 @@ class LearnerConfig(Component):
     name: str = "td3"                # td3, sac or dqn
     architecture: str = "shared"     # shared: one representation, genomes are linear heads (ERL-Re2, EvoRainbow);
                                      # private: a genome is a whole actor
-    use_pevfa: bool = True           # ERL-Re2's PeVFA and representation loss (TD3 on the shared architecture)
+    use_pevfa: bool = True           # ERL-Re2's PeVFA and representation loss (TD3 or SAC, shared architecture)
     portfolio_gammas: tuple = ()     # CERL: a portfolio of TD3 learners with these discounts sharing the buffer,
                                      # the explorers allocated among them by UCB (jerl.learners.portfolio)
     hidden: tuple = (400, 300)       # the actor's (shared: the representation's) widths
@@ -35,8 +35,11 @@ class LearnerConfig(Component):
         need_widths(self, "learner", ("hidden", "critic_hidden"))
         need_ints(self, "learner", ("batch_size",), 1)
         if self.use_pevfa:
-            need(self.name == "td3", "learner.use_pevfa", self.use_pevfa,
-                 f"False with learner.name={self.name!r} (jerl's PeVFA and representation loss are TD3's)")
+            # A discrete head's policy is an argmax, through which the population's term sends the
+            # representation no gradient: DQN has no PeVFA here.
+            need(self.name in ("td3", "sac"), "learner.use_pevfa", self.use_pevfa,
+                 f"False with learner.name={self.name!r} (the PeVFA's representation term needs a deterministic "
+                 "continuous policy: td3 or sac)")
             need(self.architecture == "shared", "learner.use_pevfa", self.use_pevfa,
                  "False unless learner.architecture='shared' (a PeVFA reads linear heads)")
         g = self.portfolio_gammas
@@ -50,9 +53,9 @@ class LearnerConfig(Component):
 
 @struct.dataclass
 class PopulationSignals:
-    """What the population hands the learner in a generation, as one optional pytree. Only TD3 reads it (ERL-Re2's
-    PeVFA and representation term, the Elite Policy Guide); SAC and DQN learn from the shared buffer alone and
-    ignore it. Every field defaults to "no population"."""
+    """What the population hands the learner in a generation, as one optional pytree. TD3 reads it (ERL-Re2's
+    PeVFA and representation term, the Elite Policy Guide), SAC its PeVFA fields; DQN learns from the shared
+    buffer alone and ignores it. Every field defaults to "no population"."""
     heads: Any = None        # [K, ...] the population's linear heads and the RL actor's (the PeVFA's inputs);
                              # None: the RL actor's own head only
     ea_active: Any = False   # the population has played: the representation also follows the PeVFA's term
@@ -71,7 +74,8 @@ class Learner(Protocol):
       and its target network where the learner keeps one); () where nothing may be moved.
 
     Capabilities that only some presets use are methods the step calls only where the config asks for them:
-    ``improve`` (EA-Master's gradient phase, TD3) and ``pevfa_value`` (the PeVFA surrogate, TD3 with use_pevfa).
+    ``improve`` (EA-Master's gradient phase, TD3) and ``pevfa_value`` (the PeVFA surrogate, TD3 or SAC with
+    use_pevfa).
     """
     observes: ClassVar[bool]
     soft_updated: ClassVar[tuple]
@@ -105,7 +109,7 @@ def make_learner(config, arch):
         return td3
     if lc.name == "sac":
         from jerl.learners.sac import SAC
-        return SAC(arch, lc.critic_hidden, lc.batch_size)
+        return SAC(arch, lc.critic_hidden, lc.batch_size, use_pevfa=lc.use_pevfa)
     from jerl.learners.dqn import DQN
     if not arch.discrete or len(arch.obs_shape) != 3:
         raise ValueError(f"config.learner.name = 'dqn' needs image observations and discrete actions (MinAtar); "

@@ -23,6 +23,16 @@ as TD3's non-PeVFA path) on ``alpha * log pi - min Q`` with the just-updated cri
 update of the critic target and the shared target. ``update(state, batch, key, hp)`` splits ``key`` as
 ``k_critic, k_actor = jax.random.split(key)``; each draws its noise as ``jax.random.normal(k, [B, A])``.
 
+**With the shared architecture and ``use_pevfa``** the representation is trained for the population too, as
+ERL-Re2 and EvoRainbow's release train TD3's (``jerl.learners.pevfa``): the update first splits
+``key, k_pv, k_rep = jax.random.split(key, 3)``, regresses the PeVFA for a head drawn with ``k_pv`` from the
+population's and the RL actor's heads, then, in the actor step, the representation's gradient is
+``actor_alpha`` times the actor loss's plus ``ea_actor_alpha * -PeVFA.Q1(s, pi_k(s); W_k)``'s for a head drawn
+with ``k_rep`` (once the population has played), ``pi_k`` the head's deterministic policy tanh(mean) that the
+members play; the PeVFA target is soft-updated with the critic's. The mean genome and the log-std head get the
+actor loss's gradients alone. The paper says EvoRainbow's shared architecture "follows the implementation of
+ERL-Re2" on every task; the release, which has no maze or Meta-World code, shows it with TD3 only.
+
 Every parameter group (shared, actor, log_std, critic, log_alpha) has its own Adam with global-norm clipping on one
 flattened vector (``jerl.learners.optim``); learning rates and the clipping norm are applied outside optax, so every
 field of ``SACParams`` can be traced (a vmapped sweep compiles once). SAC's critic does not read the shared
@@ -38,10 +48,12 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jerl.learners import PopulationSignals
+from jerl.learners import pevfa as pevfa_lib
 from jerl.learners.iterate import mean_over_updates
 from jerl.learners.optim import adam, adam_step
 from jerl.learners.sac import losses
-from jerl.networks import TwinQ, init_head
+from jerl.networks import PeVFA, TwinQ, init_head
 from jerl.population import blend
 from jerl.replay import ReplayState
 
@@ -60,6 +72,9 @@ class SACParams:
     init_alpha: float = 1.0             # read by ``SAC.init`` only: log_alpha starts at log(init_alpha)
     target_entropy_scale: float = 1.0   # target entropy = scale * -action_size
     max_grad_norm: float = 10.0
+    lr_pevfa: float = 3e-4              # the PeVFA (use_pevfa)
+    actor_alpha: float = 1.0            # weight of the actor's term in the representation's loss (use_pevfa)
+    ea_actor_alpha: float = 1.0         # weight of the population's PeVFA term there (use_pevfa)
 
 
 @struct.dataclass
@@ -73,6 +88,8 @@ class SACState:
     log_alpha: jax.Array
     opt: dict
     updates: jax.Array
+    pevfa: Any = struct.field(default_factory=dict)          # {} without use_pevfa
+    pevfa_target: Any = struct.field(default_factory=dict)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,16 +101,27 @@ class SAC:
     arch: Any                       # jerl.architectures.Shared | Private
     critic_hidden: tuple = (256, 256)
     batch_size: int = 256
+    use_pevfa: bool = False         # ERL-Re2's PeVFA and the population's representation term (shared only)
+    pevfa_embed: int = 64
+
+    def __post_init__(self):
+        if self.use_pevfa and not self.arch.has_shared:
+            raise ValueError("use_pevfa needs the shared architecture (a PeVFA reads linear heads)")
 
     @property
     def critic(self):
         return TwinQ(tuple(self.critic_hidden))
+
+    @property
+    def pevfa(self):
+        return PeVFA(tuple(self.critic_hidden), self.pevfa_embed)
 
     def init(self, key, hp: SACParams | None = None) -> SACState:
         """``hp`` (default ``SACParams()``) gives the initial temperature ``init_alpha`` (> 0); it may be traced.
         Nothing else in ``hp`` is read here."""
         hp = SACParams() if hp is None else hp
         k_shared, k_actor, k_log_std, k_critic = jax.random.split(key, 4)
+        k_pevfa = jax.random.fold_in(key, 4)    # not a fifth split: the keys above stay what they were
         obs = jnp.zeros((self.arch.obs_size,))
         act = jnp.zeros((self.arch.action_size,))
         shared = self.arch.init_shared(k_shared)
@@ -102,9 +130,13 @@ class SAC:
         log_std = init_head(k_log_std, self.arch.hidden[-1], self.arch.action_size, 0.1)
         critic = self.critic.init(k_critic, obs, act)
         log_alpha = jnp.log(jnp.asarray(hp.init_alpha, jnp.float32))
-        opt = {name: adam().init(p) if jax.tree.leaves(p) else () for name, p in
-               dict(shared=shared, actor=actor, log_std=log_std, critic=critic, log_alpha=log_alpha).items()}
-        return SACState(shared, shared, actor, log_std, critic, critic, log_alpha, opt, jnp.zeros((), jnp.int32))
+        pevfa = self.pevfa.init(k_pevfa, obs, act, self.arch.head(actor)) if self.use_pevfa else {}
+        groups = dict(shared=shared, actor=actor, log_std=log_std, critic=critic, log_alpha=log_alpha)
+        if self.use_pevfa:
+            groups["pevfa"] = pevfa
+        opt = {name: adam().init(p) if jax.tree.leaves(p) else () for name, p in groups.items()}
+        return SACState(shared, shared, actor, log_std, critic, critic, log_alpha, opt, jnp.zeros((), jnp.int32),
+                        pevfa, pevfa)
 
     # ---- acting ------------------------------------------------------------------------------------------------
     def act(self, state: SACState, obs):
@@ -126,12 +158,28 @@ class SAC:
         q1, _ = self.critic.apply(state.critic, obs, action)
         return q1
 
+    def pevfa_value(self, state: SACState, obs, action, head):
+        """min(Q1, Q2) of the PeVFA for the policy with linear head ``head`` (ERL-Re2's surrogate value)."""
+        q1, q2 = self.pevfa.apply(state.pevfa, obs, action, head)
+        return jnp.minimum(q1, q2)
+
     def target_entropy(self, hp: SACParams):
         return -hp.target_entropy_scale * self.arch.action_size
 
     # ---- one gradient iteration ----------------------------------------------------------------------------------
-    def update(self, state: SACState, batch, key, hp: SACParams):
-        """One SAC iteration on ``batch`` (see the module docstring for the order and the use of ``key``)."""
+    def update(self, state: SACState, batch, key, hp: SACParams, heads=None, ea_active=False):
+        """One SAC iteration on ``batch`` (see the module docstring for the order and the use of ``key``).
+        ``heads`` [K, ...]: the population's and the RL actor's heads, which the PeVFA learns about (use_pevfa;
+        None: the actor's own); ``ea_active``: the population has played, so its term trains the representation."""
+        metrics = {}
+        pevfa, pevfa_target = state.pevfa, state.pevfa_target
+        if self.use_pevfa:
+            key, k_pv, k_rep = jax.random.split(key, 3)
+            heads = self.arch.head(state.actor)[None] if heads is None else heads
+            pevfa, opt_pevfa, metrics["pevfa_loss"] = pevfa_lib.regress(
+                self.pevfa, state.pevfa, state.pevfa_target, state.opt["pevfa"], state.shared, heads, k_pv, batch,
+                hp.gamma, hp.lr_pevfa, hp.max_grad_norm, self.arch)
+            state = state.replace(pevfa=pevfa, opt={**state.opt, "pevfa": opt_pevfa})
         k_critic, k_actor = jax.random.split(key)
         opt = dict(state.opt)
 
@@ -139,9 +187,16 @@ class SAC:
             state.critic, state, batch, k_critic, hp, self.arch, self.critic)
         critic, opt["critic"] = adam_step(state.critic, g, opt["critic"], hp.lr_critic, hp.max_grad_norm)
 
-        (a_loss, logp), (g_actor, g_log_std, g_shared) = jax.value_and_grad(losses.actor_loss, has_aux=True)(
-            (state.actor, state.log_std, state.shared), critic, state.log_alpha, batch, k_actor, self.arch,
-            self.critic)
+        if self.use_pevfa:
+            (_, (logp, a_loss)), (g_actor, g_log_std, g_shared) = jax.value_and_grad(
+                losses.actor_and_representation_loss, has_aux=True)(
+                (state.actor, state.log_std, state.shared), critic, state.log_alpha, batch, k_actor, self.arch,
+                self.critic, pevfa, pevfa_lib.draw_head(heads, k_rep), jnp.asarray(ea_active, jnp.float32),
+                hp.actor_alpha, hp.ea_actor_alpha, self.pevfa)
+        else:
+            (a_loss, logp), (g_actor, g_log_std, g_shared) = jax.value_and_grad(losses.actor_loss, has_aux=True)(
+                (state.actor, state.log_std, state.shared), critic, state.log_alpha, batch, k_actor, self.arch,
+                self.critic)
         actor, opt["actor"] = adam_step(state.actor, g_actor, opt["actor"], hp.lr_actor, hp.max_grad_norm)
         log_std, opt["log_std"] = adam_step(state.log_std, g_log_std, opt["log_std"], hp.lr_actor,
                                             hp.max_grad_norm)
@@ -161,8 +216,10 @@ class SAC:
             critic_target=blend(critic, state.critic_target, hp.tau),
             updates=state.updates + 1,
         )
-        metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
-                   "alpha": jnp.exp(log_alpha), "entropy": -jnp.mean(logp)}
+        if self.use_pevfa:
+            state = state.replace(pevfa_target=blend(pevfa, pevfa_target, hp.tau))
+        metrics.update({"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
+                        "alpha": jnp.exp(log_alpha), "entropy": -jnp.mean(logp)})
         return state, metrics
 
     # ---- many iterations, a traced count -------------------------------------------------------------------------
@@ -170,8 +227,9 @@ class SAC:
         """``num_updates`` iterations (a traced count); iteration i samples its batch and updates with
         ``k_batch, k_update = jax.random.split(jax.random.fold_in(key, i))``. Returns the state and the mean of
         each metric over the iterations (zeros for none); ``alpha`` is the temperature after each iteration and
-        ``entropy`` the actor step's estimate -mean log pi. ``population`` (``PopulationSignals``, which only TD3
-        reads) is accepted for the learners' one signature and ignored."""
-        zero = {k: jnp.zeros((), jnp.float32) for k in METRICS}
-        return mean_over_updates(lambda st, batch, k: self.update(st, batch, k, hp), state, buffer, key,
-                                 num_updates, self.batch_size, zero)
+        ``entropy`` the actor step's estimate -mean log pi. ``population`` (``PopulationSignals``): the heads the
+        PeVFA learns about and whether the population has played (use_pevfa; ignored without it)."""
+        p = PopulationSignals() if population is None else population
+        zero = {k: jnp.zeros((), jnp.float32) for k in METRICS + (("pevfa_loss",) if self.use_pevfa else ())}
+        return mean_over_updates(lambda st, batch, k: self.update(st, batch, k, hp, p.heads, p.ea_active), state,
+                                 buffer, key, num_updates, self.batch_size, zero)

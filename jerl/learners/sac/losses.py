@@ -12,7 +12,8 @@ import math
 import jax
 import jax.numpy as jnp
 
-from jerl.learners.td3.losses import td_target
+from jerl.learners.pevfa import population_term, scale_gradient
+from jerl.learners.td import td_target
 from jerl.networks import apply_head
 
 LOG_STD_MIN = -5.0
@@ -83,6 +84,20 @@ def actor_loss(policy, critic_params, log_alpha, batch, key, arch, critic):
     q1, q2 = critic.apply(critic_params, batch["obs"], action)
     alpha = jax.lax.stop_gradient(jnp.exp(log_alpha))
     return jnp.mean(alpha * logp - jnp.minimum(q1, q2)), logp
+
+
+@jax.named_scope("policy_and_representation_loss")
+def actor_and_representation_loss(policy, critic_params, log_alpha, batch, key, arch, critic, pevfa_params, head,
+                                  ea_weight, actor_alpha, ea_actor_alpha, pevfa):
+    """``actor_loss`` whose gradient reaches the shared representation scaled by ``actor_alpha``, plus the
+    population's term ``ea_weight * ea_actor_alpha * -PeVFA.Q1(s, pi_k(s); W_k)`` for the head W_k, which reaches
+    only the representation (``jerl.learners.pevfa``): the mean genome and the log-std head get the actor loss's
+    gradients alone. The aux output is (``actor_loss``'s log pi(a|s), the actor loss itself)."""
+    actor, log_std_head, shared = policy
+    rl, logp = actor_loss((actor, log_std_head, scale_gradient(shared, actor_alpha)), critic_params, log_alpha,
+                          batch, key, arch, critic)
+    return rl + ea_weight * ea_actor_alpha * population_term(shared, pevfa_params, head, batch["obs"], arch,
+                                                             pevfa), (logp, rl)
 
 
 @jax.named_scope("temperature_loss")

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jerl.learners import PopulationSignals
+from jerl.learners import pevfa as pevfa_lib
 from jerl.learners.optim import adam, adam_step
 from jerl.learners.td3 import losses
 from jerl.networks import PeVFA, TwinQ
@@ -116,10 +117,9 @@ class TD3:
         k_pv, k_noise, k_rep = jax.random.split(key, 3)
         metrics = {}
         if self.use_pevfa:
-            head = heads[jax.random.randint(k_pv, (), 0, heads.shape[0])]
-            pv_loss, g = jax.value_and_grad(losses.pevfa_loss)(
-                state.pevfa, state, head, batch, hp, self.arch, self.pevfa)
-            pevfa, pevfa_opt = adam_step(state.pevfa, g, state.opt["pevfa"], hp.lr_pevfa, hp.max_grad_norm)
+            pevfa, pevfa_opt, pv_loss = pevfa_lib.regress(
+                self.pevfa, state.pevfa, state.pevfa_target, state.opt["pevfa"], state.shared, heads, k_pv, batch,
+                hp.gamma, hp.lr_pevfa, hp.max_grad_norm, self.arch)
             state = state.replace(pevfa=pevfa, opt={**state.opt, "pevfa": pevfa_opt})
             metrics["pevfa_loss"] = pv_loss
 
@@ -132,7 +132,7 @@ class TD3:
         def policy_update(state):
             opt = dict(state.opt)
             new = {}
-            head = heads[jax.random.randint(k_rep, (), 0, heads.shape[0])] if self.use_pevfa else None
+            head = pevfa_lib.draw_head(heads, k_rep) if self.use_pevfa else None
             rep_args = (state, head, ea_active.astype(jnp.float32), batch, hp, self.arch, self.critic, self.pevfa)
             if self.arch.has_shared and not self.policy_guide:
                 # The actor's and the representation's gradients from one forward and backward pass.

@@ -1,15 +1,13 @@
 """TD3's losses, written for any architecture (``act(shared, genome, obs)``) and, for the shared
-architecture, the PeVFA regression and the representation loss of ERL-Re2 / EvoRainbow (with the actor's loss, in
-one differentiation)."""
+architecture, the representation loss of ERL-Re2 / EvoRainbow with the actor's loss in one differentiation (the
+PeVFA's own regression is ``jerl.learners.pevfa``'s, which SAC shares)."""
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 
-
-def td_target(reward, terminated, gamma, next_q):
-    # Time-limit truncation is not terminal: only `terminated` stops the bootstrap.
-    return jax.lax.stop_gradient(reward + gamma * (1.0 - terminated.astype(jnp.float32)) * next_q)
+from jerl.learners.pevfa import population_term, scale_gradient
+from jerl.learners.td import td_target
 
 
 @jax.named_scope("critic_loss")
@@ -40,27 +38,6 @@ def guided_actor_loss(actor_params, shared, critic_params, batch, arch, critic, 
     return actor_loss(actor_params, shared, critic_params, batch, arch, critic) + weight * imitation
 
 
-@jax.named_scope("pevfa_loss")
-def pevfa_loss(pevfa_params, state, head, batch, hp, arch, pevfa):
-    """TD regression of Q(s, a, W) for one head W, bootstrapping with that head's own action (as the release:
-    online representation, target PeVFA, no smoothing noise)."""
-    next_action = arch.act(state.shared, head, batch["next_obs"])
-    q1_t, q2_t = pevfa.apply(state.pevfa_target, batch["next_obs"], next_action, head)
-    y = td_target(batch["reward"], batch["terminated"], hp.gamma, jnp.minimum(q1_t, q2_t))
-    q1, q2 = pevfa.apply(pevfa_params, batch["obs"], batch["action"], head)
-    return jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2)
-
-
-@jax.custom_vjp
-def scale_gradient(tree, c):
-    """The identity on ``tree``, whose gradient is multiplied by ``c`` on the way back."""
-    return tree
-
-
-scale_gradient.defvjp(lambda tree, c: (tree, c),
-                      lambda c, g: (jax.tree.map(lambda t: t * c, g), jnp.zeros_like(c)))
-
-
 @jax.named_scope("policy_and_representation_loss")
 def policy_and_representation_loss(actor_and_shared, state, head, ea_weight, batch, hp, arch, critic, pevfa):
     """The RL actor's loss and the shared representation's, differentiated in ONE pass (the actor term is computed
@@ -72,5 +49,5 @@ def policy_and_representation_loss(actor_and_shared, state, head, ea_weight, bat
     rl = actor_loss(actor, scale_gradient(shared, hp.actor_alpha), state.critic, batch, arch, critic)
     if head is None:
         return rl, rl
-    q1, _ = pevfa.apply(state.pevfa, batch["obs"], arch.act(shared, head, batch["obs"]), head)
-    return rl + ea_weight * hp.ea_actor_alpha * (-jnp.mean(q1)), rl
+    return rl + ea_weight * hp.ea_actor_alpha * population_term(shared, state.pevfa, head, batch["obs"], arch,
+                                                                pevfa), rl
