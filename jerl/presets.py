@@ -63,7 +63,12 @@ DEFAULT_EVORAINBOW = (0.5, 1e-3, 0.1)
 DEFAULT_EVORAINBOW_EXP = (1e-3, 0.1)
 
 # The exploration tasks: SAC is the RL part (the paper's Section 4), the RL actor is injected every 10 generations
-# (the release's setting for non-standard tasks), networks 256-256 as SAC's usual ones, H = a fifth of the episode.
+# (the release's setting for non-standard tasks), H = a fifth of the episode. Networks 256-256, batch 256 and
+# jerl.learners.sac's defaults (Haarnoja et al.'s: lr 3e-4, initial temperature 1, targets every update) are
+# jerl's choice, NOT the paper's: its Appendix E names pytorch_sac (github.com/denisyarats/pytorch_sac), whose
+# config/agent/sac.yaml has 1024-1024 ReLU networks, batch 1024, lr 1e-4, initial temperature 0.1 and the critic
+# target every 2 updates. Adopting those would change every maze and Meta-World run (an open question in
+# experiments/campaign.md, section 2).
 MAZE_TASKS = {
     "trap-maze": dict(surrogate=dict(horizon=120)),
     "wall-task": dict(surrogate=dict(horizon=80)),

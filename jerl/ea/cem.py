@@ -63,7 +63,7 @@ class SepCEM:
 
     def init(self, key: jax.Array | None, mean: jax.Array, params: CEMParams) -> CEMState:
         """The distribution centred on ``mean`` (one genome, the template), every variance ``sigma_init``. The
-        key is unused: the release starts CEM from the RL actor's random initial weights, drawn by the caller."""
+        key is unused: the caller draws the mean (``start``)."""
         del key
         mean = jnp.asarray(mean)
         if mean.shape != (self.num_params,):
@@ -87,8 +87,10 @@ class SepCEM:
         return state.mean + eps * jnp.sqrt(state.var)
 
     def start(self, key: jax.Array, random_genome, params: CEMParams) -> CEMState:
-        """The first state, from ``random_genome(key)`` (a flat genome): CEM is centred on one random genome, as
-        the release starts it on the RL actor's initial weights."""
+        """The first state, from ``random_genome(key)`` (a flat genome): CEM is centred on one freshly initialised
+        genome, as CEM-RL centres it on a new actor's weights (``mu_init=actor.get_params()``). It is not the RL
+        actor's own draw: jerl's comes from its own key and at the architecture's default scale, where the RL
+        actor's head is scaled by 0.1 (the spec does not say how EvoRainbow's release draws CEM's first mean)."""
         return self.init(None, random_genome(key), params)
 
     def recentre(self, state: CEMState, genome: jax.Array) -> CEMState:
