@@ -8,8 +8,8 @@ Each run is EvoRainbow's preset for the task with one surrogate (critic_hstep, c
 pevfa_buffer) and ``surrogate_check_every``: in a checked generation that uses the surrogate, the population
 also plays full episodes (uncounted, unstored) and the step logs rho and the error against them. The paper
 measures the true fitness with 10 episodes per individual; jerl's check plays one (the population's own real
-evaluation), which the docs say. PeVFA surrogates need the PeVFA, which jerl has for TD3 with the shared
-architecture only: on SAC tasks (the mazes) they are reported as n/a.
+evaluation), which the docs say. PeVFA surrogates need the PeVFA, which jerl has for TD3 and (since session 36) SAC with
+the shared architecture: on DQN tasks (MinAtar) they are reported as n/a.
 
 Writes OUT/TASK/SURROGATE/ (run folders), OUT/surrogates.json (per task and surrogate: binned curves of rho
 and error, mean and 95% band over seeds) and OUT/surrogates-TASK.png.
@@ -38,7 +38,8 @@ def run_config(env: str, surrogate: str, frames: int, check_every: int, **overri
     """(Config, HParams) of one run, or (None, reason) when jerl has no such surrogate for the task."""
     config, hp = presets.make("evorainbow", env, surrogate=dict(check_every=check_every), frames=frames, **overrides)
     if surrogate.startswith("pevfa") and not config.learner.use_pevfa:
-        return None, f"n/a: jerl's PeVFA is TD3's (shared architecture); {env} runs {config.learner.name}"
+        return None, (f"n/a: {env}'s EvoRainbow preset has no PeVFA (learner {config.learner.name!r}: jerl's PeVFA "
+                      "is TD3's and SAC's, with the shared architecture)")
     source, form = surrogate.split("_")
     config = config.replace(surrogate=dict(source=source, form=form))
     ERL(config)

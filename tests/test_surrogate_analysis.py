@@ -17,8 +17,10 @@ def test_binned_means_of_finite_values_per_frame_bin():
 
 
 def test_pevfa_surrogates_are_na_without_the_pevfa():
-    config, why = sa.run_config("trap-maze", "pevfa_hstep", 10_000, 2)
-    assert config is None and "n/a" in why
+    config, why = sa.run_config("breakout", "pevfa_hstep", 10_000, 2)      # DQN: no PeVFA
+    assert config is None and "n/a" in why and "'dqn'" in why
+    config, _ = sa.run_config("trap-maze", "pevfa_hstep", 10_000, 2)       # SAC has one since session 36
+    assert (config.learner.name, config.surrogate.source) == ("sac", "pevfa")
     config, hp = sa.run_config("point", "pevfa_buffer", 10_000, 2)
     assert (config.surrogate.source, config.surrogate.form) == ("pevfa", "buffer") and config.surrogate.check_every == 2
 
