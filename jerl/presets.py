@@ -130,7 +130,8 @@ def _evorainbow(env):
     # representation for the population, with TD3 and (since session 36) with SAC. DQN's heads act by argmax,
     # through which that term has no gradient, so MinAtar's EvoRainbow trains the representation by DQN's loss
     # alone (the release has no MinAtar code to say otherwise).
-    return (dict(learner=dict(architecture="shared", use_pevfa=env not in MINATAR_TASKS), ea=dict(name="cem", pop_size=5),
+    return (dict(learner=dict(architecture="shared", use_pevfa=env not in MINATAR_TASKS),
+                 ea=dict(name="cem", pop_size=5),
                  surrogate=dict(source="critic", form="hstep"),
                  interaction=dict(soft_update=True, **({} if other else {"inject_every": 1}))),
             {"theta": theta, "cem.damp_init": damp, "tau_ea": tau})

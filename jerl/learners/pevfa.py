@@ -18,6 +18,12 @@ from jerl.learners.optim import adam_step
 from jerl.learners.td import td_target
 
 
+def check_architecture(use_pevfa: bool, arch):
+    """A PeVFA reads linear heads: only the shared architecture has them."""
+    if use_pevfa and not arch.has_shared:
+        raise ValueError("use_pevfa needs the shared architecture (a PeVFA reads linear heads)")
+
+
 def draw_head(heads, key):
     """One of ``heads`` [K, ...] (the population's and the RL actor's), uniformly."""
     return heads[jax.random.randint(key, (), 0, heads.shape[0])]

@@ -105,8 +105,7 @@ class SAC:
     pevfa_embed: int = 64
 
     def __post_init__(self):
-        if self.use_pevfa and not self.arch.has_shared:
-            raise ValueError("use_pevfa needs the shared architecture (a PeVFA reads linear heads)")
+        pevfa_lib.check_architecture(self.use_pevfa, self.arch)
 
     @property
     def critic(self):
@@ -130,10 +129,10 @@ class SAC:
         log_std = init_head(k_log_std, self.arch.hidden[-1], self.arch.action_size, 0.1)
         critic = self.critic.init(k_critic, obs, act)
         log_alpha = jnp.log(jnp.asarray(hp.init_alpha, jnp.float32))
-        pevfa = self.pevfa.init(k_pevfa, obs, act, self.arch.head(actor)) if self.use_pevfa else {}
         groups = dict(shared=shared, actor=actor, log_std=log_std, critic=critic, log_alpha=log_alpha)
+        pevfa = {}
         if self.use_pevfa:
-            groups["pevfa"] = pevfa
+            pevfa = groups["pevfa"] = self.pevfa.init(k_pevfa, obs, act, self.arch.head(actor))
         opt = {name: adam().init(p) if jax.tree.leaves(p) else () for name, p in groups.items()}
         return SACState(shared, shared, actor, log_std, critic, critic, log_alpha, opt, jnp.zeros((), jnp.int32),
                         pevfa, pevfa)
@@ -172,7 +171,6 @@ class SAC:
         ``heads`` [K, ...]: the population's and the RL actor's heads, which the PeVFA learns about (use_pevfa;
         None: the actor's own); ``ea_active``: the population has played, so its term trains the representation."""
         metrics = {}
-        pevfa, pevfa_target = state.pevfa, state.pevfa_target
         if self.use_pevfa:
             key, k_pv, k_rep = jax.random.split(key, 3)
             heads = self.arch.head(state.actor)[None] if heads is None else heads
@@ -191,7 +189,7 @@ class SAC:
             (_, (logp, a_loss)), (g_actor, g_log_std, g_shared) = jax.value_and_grad(
                 losses.actor_and_representation_loss, has_aux=True)(
                 (state.actor, state.log_std, state.shared), critic, state.log_alpha, batch, k_actor, self.arch,
-                self.critic, pevfa, pevfa_lib.draw_head(heads, k_rep), jnp.asarray(ea_active, jnp.float32),
+                self.critic, state.pevfa, pevfa_lib.draw_head(heads, k_rep), jnp.asarray(ea_active, jnp.float32),
                 hp.actor_alpha, hp.ea_actor_alpha, self.pevfa)
         else:
             (a_loss, logp), (g_actor, g_log_std, g_shared) = jax.value_and_grad(losses.actor_loss, has_aux=True)(
@@ -217,7 +215,7 @@ class SAC:
             updates=state.updates + 1,
         )
         if self.use_pevfa:
-            state = state.replace(pevfa_target=blend(pevfa, pevfa_target, hp.tau))
+            state = state.replace(pevfa_target=blend(state.pevfa, state.pevfa_target, hp.tau))
         metrics.update({"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
                         "alpha": jnp.exp(log_alpha), "entropy": -jnp.mean(logp)})
         return state, metrics

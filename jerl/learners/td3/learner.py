@@ -68,8 +68,7 @@ class TD3:
     policy_guide: bool = False      # Elite Policy Guide: the actor also imitates the population's elite
 
     def __post_init__(self):
-        if self.use_pevfa and not self.arch.has_shared:
-            raise ValueError("use_pevfa needs the shared architecture (a PeVFA reads linear heads)")
+        pevfa_lib.check_architecture(self.use_pevfa, self.arch)
 
     @property
     def critic(self):
